@@ -33,7 +33,9 @@ fn bench_deform(c: &mut Criterion, tag: &str) {
     g.bench_function("plan_and_apply", |bench| {
         bench.iter_batched_ref(
             || pts.clone(),
-            |p| idx.deform(&field, black_box(p), &b, &origin, &params).unwrap(),
+            // The plan is dropped inside the timed routine, as in a loader: criterion would otherwise keep a
+            // whole batch of plans alive and every call would fault in fresh pages.
+            |p| drop(black_box(idx.deform(&field, black_box(p), &b, &origin, &params).unwrap())),
             criterion::BatchSize::SmallInput,
         );
     });

@@ -23,6 +23,8 @@ use crate::box3::Box3;
 use crate::point::{PointXyz, xyz_f64};
 use crate::rng::SplitMix64;
 
+mod two;
+
 /// How the `k` projected neighbour vectors of a point are combined.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
 #[cfg_attr(feature = "serde", derive(serde::Serialize, serde::Deserialize))]
@@ -233,12 +235,12 @@ impl Lattice {
             return Err(FieldError::TooManyRoots(total as usize));
         }
         let dims = dims_f.map(|d| d as usize);
-        let coord = |i: usize, n: usize| ((i as f64) - 0.5 * (n as f64 - 1.0)) * t;
+        let coord = |i: usize, n: usize| root_coordinate(i as f32, 0.5 * (n as f32 - 1.0), t as f32);
         let mut roots = Vec::with_capacity(dims[0] * dims[1] * dims[2]);
         for ix in 0..dims[0] {
             for iy in 0..dims[1] {
                 for iz in 0..dims[2] {
-                    roots.push([coord(ix, dims[0]) as f32, coord(iy, dims[1]) as f32, coord(iz, dims[2]) as f32]);
+                    roots.push([coord(ix, dims[0]), coord(iy, dims[1]), coord(iz, dims[2])]);
                 }
             }
         }
@@ -380,6 +382,15 @@ const BLOCK_MAX_K: usize = 8;
 pub struct FieldIndex {
     lattice: Lattice,
     tree: ImmutableKdTree<f32, 3>,
+    /// The root coordinates along each axis (`roots[r] = [axes[0][ix], axes[1][iy], axes[2][iz]]`): the fast
+    /// path looks a coordinate up as soon as it has rounded that axis, without forming the root index first.
+    axes: [Vec<f32>; 3],
+    /// `1 / t` in f32.
+    inv_t: f32,
+    /// `(dims - 1) / 2 + 1/2` per axis: root index plus one half of a coordinate times `1 / t`.
+    round_offset: [f32; 3],
+    /// `dims - 1` per axis.
+    max_index: [i32; 3],
 }
 
 /// What [`FieldIndex::plan`] found, reusable with any field of the same lattice and by a differentiable
@@ -413,7 +424,15 @@ impl FieldIndex {
         let lattice = Lattice::new(params)?;
         let tree = ImmutableKdTree::<f32, 3>::new_from_slice(lattice.roots())
             .map_err(|e| FieldError::Index(format!("{e:?}")))?;
-        Ok(Self { lattice, tree })
+        let [nx, ny, nz] = lattice.dims;
+        let axis = |n: usize, stride: usize, a: usize| (0..n).map(|i| lattice.roots[i * stride][a]).collect();
+        let axes = [axis(nx, ny * nz, 0), axis(ny, nz, 1), axis(nz, 1, 2)];
+        let inv_t = (1.0 / lattice.t) as f32;
+        let round_offset = lattice.dims.map(|d| 0.5 * (d as f32 - 1.0) + 0.5);
+        // The lattice has at most u32::MAX roots, so an axis with more than i32::MAX roots is not buildable
+        // in memory; saturate anyway rather than wrap.
+        let max_index = lattice.dims.map(|d| i32::try_from(d - 1).unwrap_or(i32::MAX));
+        Ok(Self { lattice, tree, axes, inv_t, round_offset, max_index })
     }
 
     /// The lattice.
@@ -451,21 +470,27 @@ impl FieldIndex {
     }
 
     /// Per-axis rounding of `q` to the grid, clamped: the nearest root. On a regular grid the distance is
-    /// separable, so this is exact.
+    /// separable, so this is exact. `None` for a non-finite `q`.
     #[inline]
     fn nearest_index(&self, q: [f32; 3]) -> Option<[usize; 3]> {
-        let t = self.lattice.t as f32;
-        let dims = self.lattice.dims;
+        if !(q[0].is_finite() && q[1].is_finite() && q[2].is_finite()) {
+            return None;
+        }
+        Some(self.nearest_index_finite(q))
+    }
+
+    /// [`Self::nearest_index`] for a finite `q` (a non-finite one gives some valid index, never a panic).
+    #[inline]
+    fn nearest_index_finite(&self, q: [f32; 3]) -> [usize; 3] {
         let mut c = [0usize; 3];
         for a in 0..3 {
-            let f = q[a] / t + 0.5 * (dims[a] as f32 - 1.0);
-            if !f.is_finite() {
-                return None;
-            }
-            // `as` truncates and saturates; after +0.5 and max(0) that is round-half-up without a libm call.
-            c[a] = (((f + 0.5).max(0.0)) as usize).min(dims[a] - 1);
+            // A multiply, not a divide: the two differ only for points halfway between two roots, where either
+            // root is the nearest. `as i32` truncates and saturates; after `+ 0.5` and the clamp that is
+            // round-half-up without a libm call.
+            let f = q[a] * self.inv_t + self.round_offset[a];
+            c[a] = (f as i32).clamp(0, self.max_index[a]) as usize;
         }
-        Some(c)
+        c
     }
 
     /// k = 1 and k = 2: the nearest root, and the second nearest among its six face neighbours. Exact: any other
@@ -484,42 +509,55 @@ impl FieldIndex {
     }
 
     /// [`Self::nearest_two`] into a fixed array (no allocation): the roots found and how many (k).
+    ///
+    /// The six face neighbours are scored in ascending root order with a strict `<`, so ties go to the lower
+    /// root index, and the scoring has no data-dependent branch (the side of `q` on each axis is random for
+    /// real points, and a mispredicted branch per axis used to cost more than the arithmetic).
     #[inline]
     fn nearest_two_array(&self, q: [f32; 3], k: usize) -> Option<([(u32, f32); 2], usize)> {
         let c = self.nearest_index(q)?;
+        self.nearest_two_at(q, c, k)
+    }
+
+    /// [`Self::nearest_two_array`] around the nearest root `c` of `q`.
+    #[inline]
+    fn nearest_two_at(&self, q: [f32; 3], c: [usize; 3], k: usize) -> Option<([(u32, f32); 2], usize)> {
         let l = &self.lattice;
         let dims = l.dims;
         let t = l.t as f32;
         let strides = [dims[1] * dims[2], dims[2], 1];
         let r0 = (c[0] * strides[0] + c[1] * strides[1] + c[2]) as u32;
-        let root = l.roots[r0 as usize];
-        let delta = [q[0] - root[0], q[1] - root[1], q[2] - root[2]];
+        let ax = &self.axes;
+        let delta = [q[0] - ax[0][c[0]], q[1] - ax[1][c[1]], q[2] - ax[2][c[2]]];
         let d0 = delta[0] * delta[0] + delta[1] * delta[1] + delta[2] * delta[2];
         let mut found = [(r0, d0.sqrt()), (r0, 0.0)];
         if k == 1 {
             return Some((found, 1));
         }
-        let mut best: Option<(f32, u32)> = None;
+        // (cost, axis, step): minus sides from the largest stride down, then plus sides from the smallest up,
+        // which is ascending root index.
+        let (mut best_cost, mut best_axis, mut best_plus) = (f32::INFINITY, usize::MAX, false);
         for a in 0..3 {
-            let toward_plus = delta[a] >= 0.0;
-            for plus in [toward_plus, !toward_plus] {
-                let ok = if plus { c[a] + 1 < dims[a] } else { c[a] > 0 };
-                if !ok {
-                    continue;
-                }
-                let sign = if plus { 1.0 } else { -1.0 };
-                let cost = t * t - 2.0 * t * sign * delta[a];
-                let r = if plus { r0 + strides[a] as u32 } else { r0 - strides[a] as u32 };
-                if best.is_none_or(|b| (cost, r) < b) {
-                    best = Some((cost, r));
-                }
-                break; // the nearer side exists: the far side on this axis can only be worse
+            let cost = if c[a] > 0 { t * t + 2.0 * t * delta[a] } else { f32::INFINITY };
+            if cost < best_cost {
+                (best_cost, best_axis, best_plus) = (cost, a, false);
             }
         }
-        let (_, r1) = best?; // None for a lattice of one root
-        // Recompute the distance directly (the cost form loses a few ulps).
-        let root = l.roots[r1 as usize];
-        let d1 = (q[0] - root[0]).powi(2) + (q[1] - root[1]).powi(2) + (q[2] - root[2]).powi(2);
+        for a in (0..3).rev() {
+            let cost = if c[a] + 1 < dims[a] { t * t - 2.0 * t * delta[a] } else { f32::INFINITY };
+            if cost < best_cost {
+                (best_cost, best_axis, best_plus) = (cost, a, true);
+            }
+        }
+        if best_axis >= 3 {
+            return None; // a lattice of one root
+        }
+        // Recompute the distance directly (the cost form loses a few ulps): only one coordinate differs.
+        let (stride, ci) = (strides[best_axis] as u32, c[best_axis]);
+        let (r1, c1) = if best_plus { (r0 + stride, ci + 1) } else { (r0 - stride, ci - 1) };
+        let mut delta1 = delta;
+        delta1[best_axis] = q[best_axis] - ax[best_axis][c1];
+        let d1 = delta1[0] * delta1[0] + delta1[1] * delta1[1] + delta1[2] * delta1[2];
         found[1] = (r1, d1.sqrt());
         Some((found, 2))
     }
@@ -643,26 +681,19 @@ impl FieldIndex {
         neighbours.clear();
         weights.clear();
         rays.clear();
-        let mut found = Vec::with_capacity(k);
-        for (i, p, local) in points {
-            point_indices.push(i);
-            let d: Vector3<f64> = p - origin;
-            let len2 = d.norm_squared();
-            rays.push(if len2 > 1e-18 {
-                let u = d * (1.0 / len2.sqrt());
-                [u.x as f32, u.y as f32, u.z as f32]
-            } else {
-                [0.0; 3]
-            });
-            let q = frame.normalise(&local);
-            if k <= 2
-                && let Some((two, n)) = self.nearest_two_array(q, k)
-            {
-                push_weights(params.aggregation, k, &two[..n], neighbours, weights);
-                continue;
+        if k <= 2 {
+            self.plan_two_into(points, frame, origin, params.aggregation, k, plan);
+        } else {
+            let mut found = Vec::with_capacity(k);
+            for (i, p, local) in points {
+                point_indices.push(i);
+                // The offset in f64 (an origin far from the points must not cost precision), the normalisation
+                // in f32 (the ray is stored in f32 anyway).
+                let d: Vector3<f64> = p - origin;
+                rays.push(two::unit([d.x as f32, d.y as f32, d.z as f32]));
+                self.nearest_roots(frame.normalise(&local), k, &mut found);
+                push_weights(params.aggregation, k, &found, neighbours, weights);
             }
-            self.nearest_roots(q, k, &mut found);
-            push_weights(params.aggregation, k, &found, neighbours, weights);
         }
         let (s, c) = object.yaw.sin_cos();
         plan.k = k;
@@ -717,6 +748,14 @@ impl FieldIndex {
             Err(FieldError::LengthMismatch { vectors: field.vectors.len(), roots: self.lattice.len() })
         }
     }
+}
+
+/// The coordinate of root `i` along an axis with `(n - 1) / 2 = half` and step `t`. One f32 expression shared by
+/// [`Lattice::new`] and the fast paths, so that a coordinate recomputed from its index equals the stored root
+/// bit for bit.
+#[inline]
+fn root_coordinate(i: f32, half: f32, t: f32) -> f32 {
+    (i - half) * t
 }
 
 #[inline]
@@ -801,25 +840,26 @@ impl DeformPlan {
             return Err(FieldError::LengthMismatch { vectors: v.len(), roots: max as usize + 1 });
         }
         let [c, s] = self.cos_sin_yaw;
-        let k = self.k;
-        for (i, u) in self.rays.iter().enumerate() {
+        let k = self.k.max(1);
+        let rows = self.neighbours.chunks_exact(k).zip(self.weights.chunks_exact(k));
+        for (i, (u, (nb, w))) in self.rays.iter().zip(rows).enumerate() {
             // sum_j w_j v_j in the object frame, then rotate once: R is linear.
             let mut a = [0.0f32; 3];
-            for j in 0..k {
-                let w = self.weights[i * k + j];
-                let vj = v[self.neighbours[i * k + j] as usize];
-                a[0] += w * vj[0];
-                a[1] += w * vj[1];
-                a[2] += w * vj[2];
+            for (&r, &wj) in nb.iter().zip(w) {
+                let vj = v[r as usize];
+                a[0] += wj * vj[0];
+                a[1] += wj * vj[1];
+                a[2] += wj * vj[2];
             }
             let mut m = [c * a[0] - s * a[1], s * a[0] + c * a[1], a[2]];
             if self.ray_constraint {
                 let dot = m[0] * u[0] + m[1] * u[1] + m[2] * u[2];
                 m = [dot * u[0], dot * u[1], dot * u[2]];
             }
-            let norm = (m[0] * m[0] + m[1] * m[1] + m[2] * m[2]).sqrt();
-            if norm > self.eps && norm > 0.0 {
-                let r = self.eps / norm;
+            // Compare squares first: most displacements are inside the bound and need no square root.
+            let n2 = m[0] * m[0] + m[1] * m[1] + m[2] * m[2];
+            if n2 > self.eps * self.eps && n2 > 0.0 {
+                let r = self.eps / n2.sqrt();
                 m = [m[0] * r, m[1] * r, m[2] * r];
             }
             f(i, m);

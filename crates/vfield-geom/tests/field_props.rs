@@ -162,6 +162,58 @@ proptest! {
         prop_assert!(differing * 50 <= a.len().max(1), "{differing} of {} points changed roots", a.len());
     }
 
+    /// The chunked k <= 2 plan (SIMD-shaped, 16 points a chunk) against a reference built from the public
+    /// pieces: containment by `Box3::contains`, roots by the kd-tree alone, weights by the formulas.
+    #[test]
+    fn chunked_plan_equals_the_kdtree_reference(
+        b in arb_box(), n in 0usize..120, seed in 0u64..1000, agg in arb_aggregation(), k in 1usize..=2,
+        margin in prop::sample::select(vec![0.0, 0.15]),
+    ) {
+        let params = FieldParams { k, aggregation: agg, box_margin: margin, ..FieldParams::default() };
+        let idx = index(&params);
+        let pts = scene(&b, n, seed);
+        let origin = Point3::new(0.3, -0.2, 1.7);
+        let plan = idx.plan(&pts, &b, &origin, &params);
+        let k = params.effective_k();
+        prop_assert_eq!(plan.k, k);
+        let inside: Vec<u32> =
+            (0..pts.len() as u32).filter(|&i| b.contains(&xyz_f64(&pts[i as usize]), margin)).collect();
+        prop_assert_eq!(&plan.point_indices, &inside);
+        prop_assert_eq!(plan.neighbours.len(), inside.len() * k);
+        let mut tree = Vec::new();
+        for (row, &i) in inside.iter().enumerate() {
+            let p = xyz_f64(&pts[i as usize]);
+            let q = idx.normalise(&b, &p);
+            idx.nearest_roots_kdtree(q, k, &mut tree);
+            let roots = &plan.neighbours[row * k..row * k + k];
+            let dist = |r: u32| {
+                let c = idx.lattice().roots()[r as usize];
+                ((q[0] - c[0]).powi(2) + (q[1] - c[1]).powi(2) + (q[2] - c[2]).powi(2)).sqrt()
+            };
+            // The same distances in order (a root may differ only on a tie, to f32 rounding).
+            for (j, &r) in roots.iter().enumerate() {
+                prop_assert!((dist(r) - tree[j].1).abs() <= 1e-5, "point {i}: {roots:?} vs {tree:?}");
+            }
+            let d: Vec<f32> = roots.iter().map(|&r| dist(r)).collect();
+            let want: Vec<f32> = match (agg, k) {
+                (Aggregation::Nearest | Aggregation::Sum, _) => vec![1.0; k],
+                (Aggregation::Average, _) => vec![1.0 / k as f32; k],
+                (Aggregation::DistanceLiteral, _) => d.iter().map(|x| x / k as f32).collect(),
+                (Aggregation::InverseDistance, _) => {
+                    let inv: Vec<f32> = d.iter().map(|x| 1.0 / x.max(1e-6)).collect();
+                    let s: f32 = inv.iter().sum();
+                    inv.iter().map(|x| x / s).collect()
+                }
+            };
+            for (w, e) in plan.weights[row * k..row * k + k].iter().zip(&want) {
+                prop_assert!((w - e).abs() <= 1e-4 * (1.0 + e.abs()), "point {i}: weight {w} vs {e}");
+            }
+            let ray = (p - origin).normalize();
+            let u = plan.rays[row];
+            prop_assert!((0..3).all(|a| (f64::from(u[a]) - ray[a]).abs() < 1e-6), "ray {u:?} vs {ray:?}");
+        }
+    }
+
     #[test]
     fn lattice_fast_path_agrees_with_kiddo(
         x in -3.5f32..3.5, y in -1.5f32..1.5, z in -1.5f32..1.5, k in 1usize..=8
@@ -195,6 +247,20 @@ fn literal_distance_weights_are_d_over_k() {
     for (w, f) in plan.weights.iter().zip(&found) {
         assert!((w - f.1 / 2.0).abs() < 1e-7, "{w} vs {}", f.1 / 2.0);
     }
+}
+
+/// A box so thin that its normalised coordinates overflow f32: the fast path hands such points to the general
+/// search (no panic, every point planned with k roots inside the lattice).
+#[test]
+fn degenerate_box_with_margin_is_planned_without_panic() {
+    let params = FieldParams { box_margin: 0.05, ..FieldParams::default() };
+    let idx = index(&params);
+    let b = Box3::new([10.0, 0.0, 0.0], [1e-40, 1e-40, 1e-40], 0.0);
+    let pts: Vec<[f32; 4]> = (0..40).map(|i| [10.0 + 0.001 * i as f32, 0.0, 0.0, 0.0]).collect();
+    let plan = idx.plan(&pts, &b, &Point3::origin(), &params);
+    assert!(!plan.is_empty());
+    assert_eq!(plan.neighbours.len(), plan.len() * plan.k);
+    assert!(plan.neighbours.iter().all(|&r| (r as usize) < idx.lattice().len()));
 }
 
 #[test]
