@@ -59,6 +59,10 @@ def main():
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--iters", type=int, default=10)
     ap.add_argument("--warmup", type=int, default=2)
+    ap.add_argument("--pfn", choices=["padded", "compact"], default="padded",
+                    help="padded: OpenPCDet's [P, M, 9] PFN; compact: the PFN on the real points only, with the "
+                         "padded slots counted in the batch-norm statistics and the pillar maximum (vfield-detect's "
+                         "equivalent form, pfn.rs forward_compact)")
     args = ap.parse_args()
     ensure_venv()
 
@@ -98,6 +102,20 @@ def main():
             self.box = nn.Conv2d(ch, 14, 1)
             self.dir = nn.Conv2d(ch, 4, 1)
 
+        def compact_pfn(self, f, P):
+            # Linear on the real points; batch-norm statistics over all P * m slots (padded ones are zero rows);
+            # ReLU; maximum over each pillar's points and, where the pillar has padded slots, relu(BN(0)).
+            y = self.pfn(f)
+            S = float(P * m)
+            mu = y.sum(0) / S
+            var = (((y - mu) ** 2).sum(0) + (S - y.shape[0]) * mu ** 2) / S
+            scale = self.pfn_bn.weight / torch.sqrt(var + self.pfn_bn.eps)
+            a = F.relu((y - mu) * scale + self.pfn_bn.bias)
+            pad = F.relu(self.pfn_bn.bias - mu * scale)
+            init = torch.where(has_pad[:, None], pad.expand(P, -1), torch.full_like(pad, float("-inf")).expand(P, -1))
+            idx = pillar_of[:, None].expand(-1, a.shape[1])
+            return init.scatter_reduce(0, idx, a, reduce="amax", include_self=True)
+
         def forward(self, points, slots, mask, counts, centers, cells):
             # The same 9 features as vfield-detect's pfn::decorate, gathered from the point tensor.
             g = points[slots].view(-1, m, 4) * mask
@@ -105,7 +123,10 @@ def main():
             mean = xyz.sum(1, keepdim=True) / counts
             f = torch.cat([g, xyz - mean, xyz[..., :2] - centers], dim=2) * mask
             P = f.shape[0]
-            x = F.relu(self.pfn_bn(self.pfn(f.view(P * m, 9)))).view(P, m, -1).max(dim=1)[0]
+            if args.pfn == "compact":
+                x = self.compact_pfn(f.view(P * m, 9)[real_rows], P)
+            else:
+                x = F.relu(self.pfn_bn(self.pfn(f.view(P * m, 9)))).view(P, m, -1).max(dim=1)[0]
             canvas = torch.zeros(ny * nx, x.shape[1])
             canvas = canvas.index_add(0, cells, x)
             x = canvas.view(1, ny, nx, -1).permute(0, 3, 1, 2)
@@ -136,6 +157,9 @@ def main():
                 slot_list.append(n_points)
                 mask_list.append(0.0)
     slots = torch.tensor(slot_list)
+    real_rows = torch.tensor([i for i, v in enumerate(mask_list) if v > 0])
+    pillar_of = real_rows // m
+    has_pad = torch.full((P,), per < m)
     mask = torch.tensor(mask_list).view(P, m, 1)
     counts = torch.full((P, 1, 1), float(per))
     centers = torch.randn(P, 1, 2)
@@ -178,7 +202,7 @@ def main():
         times.append(time.perf_counter() - t)
     times.sort()
     med = times[len(times) // 2]
-    print(f"torch {torch.__version__} profile {args.profile}: canvas {nx}x{ny}, {P} pillars x {m} slots, "
+    print(f"torch {torch.__version__} profile {args.profile} ({args.pfn} PFN): canvas {nx}x{ny}, {P} pillars x {m} slots, "
           f"{anchors} anchors, {args.threads} threads: train step median {med * 1e3:.1f} ms "
           f"(min {times[0] * 1e3:.1f}, max {times[-1] * 1e3:.1f}) over {args.iters}")
 

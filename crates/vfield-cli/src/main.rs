@@ -4,6 +4,11 @@
 use anyhow::Result;
 use clap::{Parser, Subcommand};
 
+// mimalloc keeps freed tensor buffers for reuse; glibc hands large blocks back to the OS, and every big tensor of
+// a train step then page-faults fresh memory (docs/BENCHMARKS.md, vfield-detect).
+#[global_allocator]
+static GLOBAL: mimalloc::MiMalloc = mimalloc::MiMalloc;
+
 mod cmd;
 
 #[derive(Debug, Parser)]

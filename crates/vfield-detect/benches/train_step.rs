@@ -1,9 +1,14 @@
 //! Train-step benchmark: pillar features + forward + backward (+ the AdamW step) on one synthetic KITTI-like frame,
 //! per profile, on burn-flex (and on the other backends compiled in). `VFIELD_BENCH_PROFILES=small,kitti` picks
-//! the profiles (default `tiny,small,kitti`), `VFIELD_BENCH_BACKENDS=flex,cpu,wgpu` the backends.
+//! the profiles (default `tiny,small,kitti`; a `.toml` path loads that config), `VFIELD_BENCH_BACKENDS=flex,cpu,wgpu` the backends.
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
 use burn::optim::GradientsParams;
+
+// As in the `vfield` binary (see the workspace manifest): big tensors are reused, not page-faulted afresh.
+#[global_allocator]
+static GLOBAL: mimalloc::MiMalloc = mimalloc::MiMalloc;
+
 use burn::prelude::*;
 use criterion::{Criterion, criterion_group, criterion_main};
 use vfield_detect::augment::Sample;
@@ -49,7 +54,12 @@ fn bench(c: &mut Criterion) {
             continue;
         };
         for profile in profiles.split(',') {
-            let cfg = Config::builtin(profile).unwrap();
+            // A profile is a built-in name or the path of a TOML config (for trying a profile's sizes).
+            let cfg = if profile.ends_with(".toml") {
+                Config::load(std::path::Path::new(profile)).unwrap()
+            } else {
+                Config::builtin(profile).unwrap()
+            };
             let device = base.clone().autodiff();
             device.seed(0);
             let mut model = PointPillars::new(&cfg.model, &device).unwrap();

@@ -85,8 +85,56 @@ impl Backbone {
             for c in &b.convs {
                 x = c.forward(x);
             }
-            ups.push(relu(b.up.norm.forward(b.up.deconv.forward(x.clone()))));
+            ups.push(relu(b.up.norm.forward(upsample(&b.up.deconv, x.clone()))));
         }
         Tensor::cat(ups, 1)
+    }
+}
+
+/// A transposed convolution whose kernel equals its stride and has no padding or bias (the backbone's upsampling)
+/// as one matrix product: each input cell owns an `s x s` block of the output, so
+/// `out[b, o, h s + i, w s + j] = sum_c x[b, c, h, w] W[c, o, i, j]`. The same values as
+/// `ConvTranspose2d::forward` (unit-tested), with the weights of the module, but the backward pass is two matrix
+/// products instead of burn-flex's scalar col2im loop. Other shapes go through the module.
+#[must_use]
+pub fn upsample(deconv: &ConvTranspose2d, x: Tensor<4>) -> Tensor<4> {
+    let w = deconv.weight.val();
+    let [cin, cout, kh, kw] = w.dims();
+    let stride = deconv.stride;
+    let simple = kh == stride[0]
+        && kw == stride[1]
+        && deconv.bias.is_none()
+        && deconv.groups == 1
+        && deconv.dilation == [1, 1]
+        && deconv.padding == [0, 0]
+        && deconv.padding_out == [0, 0];
+    if !simple {
+        return deconv.forward(x);
+    }
+    let [b, c, h, wd] = x.dims();
+    debug_assert_eq!(c, cin);
+    let rows = x.permute([0, 2, 3, 1]).reshape([b * h * wd, cin]);
+    let y = rows.matmul(w.reshape([cin, cout * kh * kw]));
+    y.reshape([b, h, wd, cout, kh, kw]).permute([0, 3, 1, 4, 2, 5]).reshape([b, cout, h * kh, wd * kw])
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn matrix_product_upsampling_equals_conv_transpose() {
+        let device = Device::flex();
+        device.seed(2);
+        for s in [1usize, 2, 4] {
+            let deconv = ConvTranspose2dConfig::new([6, 5], [s, s]).with_stride([s, s]).with_bias(false).init(&device);
+            let x = Tensor::<4>::random([2, 6, 3, 4], burn::tensor::Distribution::Normal(0.0, 1.0), &device);
+            let a: Vec<f32> = deconv.forward(x.clone()).into_data().try_into_vec().unwrap();
+            let out = upsample(&deconv, x);
+            assert_eq!(out.dims(), [2, 5, 3 * s, 4 * s]);
+            let b: Vec<f32> = out.into_data().try_into_vec().unwrap();
+            let worst = a.iter().zip(&b).map(|(x, y)| (x - y).abs()).fold(0.0f32, f32::max);
+            assert!(worst < 1e-5, "stride {s}: {worst}");
+        }
     }
 }

@@ -15,7 +15,7 @@ use crate::detector::{DetectError, Detector, PointBatch, Proposals};
 use crate::head::{Head, HeadOutput};
 use crate::loss::LossParts;
 use crate::nms::{Detection, decode_frame, sigmoid};
-use crate::pfn::{PillarFeatureNet, decorate};
+use crate::pfn::{CompactPillars, PillarFeatureNet, decorate, decorate_compact};
 use crate::scatter::scatter;
 use crate::targets::{GtBox, Targets, assign};
 use crate::voxel::{EMPTY_SLOT, PillarGrid, Pillars};
@@ -45,11 +45,16 @@ pub struct PointPillars {
     meta: Arc<Meta>,
 }
 
-/// Host-side tensors of a batch's pillars.
+/// Host-side tensors of a batch's pillars: the padded form (`slots`, `mask`, `centers` per pillar) for a
+/// multi-layer PFN, the compact form (`rows`, `pillar_of`, `centers` per point, `starts`) otherwise.
 struct PillarInputs {
     pillars: Vec<Pillars>,
+    compact: bool,
     slots: Vec<i64>,
     mask: Vec<f32>,
+    rows: Vec<i64>,
+    pillar_of: Vec<i64>,
+    starts: Vec<usize>,
     counts: Vec<f32>,
     centers: Vec<f32>,
     cells: Vec<i64>,
@@ -136,10 +141,15 @@ impl PointPillars {
         let v = &self.meta.cfg.voxel;
         let max_pillars = if training { v.max_pillars_train } else { v.max_pillars_test };
         let n_total: usize = frames.iter().map(Vec::len).sum();
+        let compact = self.pfn.supports_compact();
         let mut out = PillarInputs {
             pillars: Vec::with_capacity(frames.len()),
+            compact,
             slots: Vec::new(),
             mask: Vec::new(),
+            rows: Vec::new(),
+            pillar_of: Vec::new(),
+            starts: vec![0],
             counts: Vec::new(),
             centers: Vec::new(),
             cells: Vec::new(),
@@ -161,19 +171,33 @@ impl PointPillars {
                 None => g.voxelize(f, max_pillars),
             };
             for (pid, c) in pillars.coords.iter().enumerate() {
+                let ctr = g.center(c[0], c[1]);
+                let global = out.counts.len() as i64;
                 for k in 0..m {
                     let s = pillars.slots[pid * m + k];
-                    if s == EMPTY_SLOT {
-                        out.slots.push(n_total as i64);
-                        out.mask.push(0.0);
-                    } else {
-                        out.slots.push((offset + s as usize) as i64);
-                        out.mask.push(1.0);
+                    match (compact, s == EMPTY_SLOT) {
+                        (true, true) => {}
+                        (true, false) => {
+                            out.rows.push((offset + s as usize) as i64);
+                            out.pillar_of.push(global);
+                            out.centers.extend_from_slice(&ctr);
+                        }
+                        (false, true) => {
+                            out.slots.push(n_total as i64);
+                            out.mask.push(0.0);
+                        }
+                        (false, false) => {
+                            out.slots.push((offset + s as usize) as i64);
+                            out.mask.push(1.0);
+                        }
                     }
                 }
                 out.counts.push(pillars.counts[pid].max(1) as f32);
-                let ctr = g.center(c[0], c[1]);
-                out.centers.extend_from_slice(&ctr);
+                if compact {
+                    out.starts.push(out.rows.len());
+                } else {
+                    out.centers.extend_from_slice(&ctr);
+                }
                 out.cells.push((b * g.ny * g.nx + c[1] as usize * g.nx + c[0] as usize) as i64);
             }
             offset += f.len();
@@ -232,13 +256,25 @@ impl PointPillars {
                 let d = Tensor::cat(vec![d, Tensor::zeros([1, 4], &device)], 0);
                 points = points + d;
             }
-            let slots = Tensor::<1, Int>::from_data(TensorData::new(inputs.slots, [np * m]), &device);
-            let mask = Tensor::<3>::from_data(TensorData::new(inputs.mask, [np, m, 1]), &device);
-            let counts = Tensor::<3>::from_data(TensorData::new(inputs.counts, [np, 1, 1]), &device);
-            let centers = Tensor::<3>::from_data(TensorData::new(inputs.centers, [np, 1, 2]), &device);
             let cells = Tensor::<1, Int>::from_data(TensorData::new(inputs.cells, [np]), &device);
-            let features = decorate(points, slots, mask, counts, centers);
-            let pillar_features = self.pfn.forward(features);
+            let pillar_features = if inputs.compact {
+                let nu = inputs.rows.len();
+                let cp = CompactPillars {
+                    rows: Tensor::from_data(TensorData::new(inputs.rows, [nu]), &device),
+                    pillar_of: Tensor::from_data(TensorData::new(inputs.pillar_of, [nu]), &device),
+                    centers: Tensor::from_data(TensorData::new(inputs.centers, [nu, 2]), &device),
+                    counts: Tensor::from_data(TensorData::new(inputs.counts, [np, 1]), &device),
+                    starts: inputs.starts,
+                    max_points: m,
+                };
+                self.pfn.forward_compact(decorate_compact(points, &cp), &cp)?
+            } else {
+                let slots = Tensor::<1, Int>::from_data(TensorData::new(inputs.slots, [np * m]), &device);
+                let mask = Tensor::<3>::from_data(TensorData::new(inputs.mask, [np, m, 1]), &device);
+                let counts = Tensor::<3>::from_data(TensorData::new(inputs.counts, [np, 1, 1]), &device);
+                let centers = Tensor::<3>::from_data(TensorData::new(inputs.centers, [np, 1, 2]), &device);
+                self.pfn.forward(decorate(points, slots, mask, counts, centers))
+            };
             scatter(pillar_features, cells, b, g.nx, g.ny)
         };
         let x = self.backbone.forward(canvas);
