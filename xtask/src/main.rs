@@ -10,7 +10,8 @@ const USAGE: &str = "\
 usage: cargo xtask <task>
 
 tasks:
-  ci        format check, clippy (-D warnings) and the whole test suite: exactly what .ci/run runs
+  ci        format check, clippy (-D warnings), the whole test suite and the burn-wgpu smoke test (needs a
+            Vulkan driver: scripts/install-vulkan.sh): exactly what .ci/run runs
   demo      the end-to-end run on the embedded default (see README)
 ";
 
@@ -75,8 +76,31 @@ fn ci() -> Result<()> {
     let mut geom = cargo(&root);
     geom.args(["test", "-p", "vfield-geom", "--all-features", "--lib", "--tests"]);
     run("tests (vfield-geom, all features)", &mut geom)?;
+    // burn-wgpu on a Vulkan adapter (Mesa's software lavapipe on a machine without a GPU; `.ci/run` installs it
+    // through scripts/install-vulkan.sh): the same outputs and gradients as burn-flex, and a train step.
+    let icd = vulkan_icd().context(
+        "no Vulkan driver found (/usr/share/vulkan/icd.d is empty): run scripts/install-vulkan.sh, which installs \
+         Mesa's software Vulkan driver, then rerun",
+    )?;
+    println!("vulkan driver: {}", icd.display());
+    let mut wgpu = cargo(&root);
+    wgpu.args(["test", "-p", "vfield-detect", "--features", "wgpu", "--test", "backend_wgpu"]);
+    run("tests (vfield-detect on burn-wgpu)", &mut wgpu)?;
     println!("\nci: all steps passed");
     Ok(())
+}
+
+/// The first Vulkan driver manifest (ICD) on this machine, lavapipe first when several exist.
+fn vulkan_icd() -> Option<PathBuf> {
+    let mut found: Vec<PathBuf> = ["/usr/share/vulkan/icd.d", "/etc/vulkan/icd.d"]
+        .iter()
+        .filter_map(|d| std::fs::read_dir(d).ok())
+        .flatten()
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .filter(|p| p.extension().is_some_and(|x| x == "json"))
+        .collect();
+    found.sort_by_key(|p| !p.to_string_lossy().contains("lvp"));
+    found.into_iter().next()
 }
 
 /// The end-to-end run on the embedded default: simulate a small KITTI-like dataset, inspect it, train the tiny

@@ -35,3 +35,28 @@ fn wgpu_matches_flex_forward_and_backward() {
     assert!(max_diff(&la, &lb) <= 1e-3 * scale(&la), "logits differ by {}", max_diff(&la, &lb));
     assert!(max_diff(&ga, &gb) <= 1e-2 * scale(&ga), "gradients differ by {}", max_diff(&ga, &gb));
 }
+
+#[test]
+fn wgpu_train_step_lowers_the_loss_on_one_frame() {
+    use burn::optim::{GradientsParams, Optimizer};
+    use vfield_detect::targets::GtBox;
+    let cfg = Config::builtin("tiny").unwrap();
+    let wgpu = device_by_name("wgpu").unwrap().autodiff();
+    wgpu.seed(2);
+    let mut model = PointPillars::new(&cfg.model, &wgpu).unwrap();
+    let mut optim = burn::optim::AdamWConfig::new().init();
+    let s = common::scene("t", 3, 8);
+    let frames = vec![s.points.clone()];
+    let targets = model.targets(&[s.boxes.iter().map(|b| GtBox::from_box3(b, 0)).collect()]);
+    let mut losses = Vec::new();
+    for _ in 0..8 {
+        let batch = PointBatch { frames: &frames, training: true };
+        let (out, _) = model.forward_raw(&batch, None).unwrap();
+        let loss = model.loss(&out, &targets).total;
+        losses.push(loss.clone().into_scalar().elem::<f32>());
+        let grads = GradientsParams::from_grads(loss.backward(), &model);
+        model = optim.step(2e-3, model.clone(), grads);
+    }
+    assert!(losses.iter().all(|l| l.is_finite()), "{losses:?}");
+    assert!(losses[7] < losses[0], "eight AdamW steps on one frame must lower the loss: {losses:?}");
+}
