@@ -13,6 +13,10 @@ tasks:
   ci        format check, clippy (-D warnings), the whole test suite and the burn-wgpu smoke test (needs a
             Vulkan driver: scripts/install-vulkan.sh): exactly what .ci/run runs
   demo      the end-to-end run on the embedded default (see README)
+  learning-check
+            vfield-detect's learning check (about 25 minutes on 2 cores): simulate 600 KITTI-like frames, train
+            the small profile for 28 epochs (20-minute cap), predict and evaluate Car on the whole val split
+            (docs/BENCHMARKS.md); --out DIR (default target/learning-check)
 ";
 
 fn main() -> Result<()> {
@@ -20,6 +24,7 @@ fn main() -> Result<()> {
     match args.first().map(String::as_str) {
         Some("ci") => ci(),
         Some("demo") => demo(&args[1..]),
+        Some("learning-check") => learning_check(&args[1..]),
         Some("-h" | "--help" | "help") | None => {
             print!("{USAGE}");
             Ok(())
@@ -101,6 +106,76 @@ fn vulkan_icd() -> Option<PathBuf> {
         .collect();
     found.sort_by_key(|p| !p.to_string_lossy().contains("lvp"));
     found.into_iter().next()
+}
+
+/// The learning check of vfield-detect: the small profile on 300 simulated training frames, a 20-minute cap, then
+/// Car AP on all 300 val frames.
+fn learning_check(extra: &[String]) -> Result<()> {
+    let root = root()?;
+    let mut out = root.join("target/learning-check");
+    let mut it = extra.iter();
+    while let Some(a) = it.next() {
+        match a.as_str() {
+            "--out" => out = PathBuf::from(it.next().context("--out needs a directory")?),
+            other => bail!("unknown learning-check option `{other}` (known: --out DIR)"),
+        }
+    }
+    run("build the vfield binary", cargo(&root).args(["build", "--release", "-q", "-p", "vfield-cli"]))?;
+    let target = std::env::var_os("CARGO_TARGET_DIR").map_or_else(|| root.join("target"), PathBuf::from);
+    let bin = target.join("release/vfield");
+    let vfield = |step: &str, args: &[&str]| run(step, Command::new(&bin).current_dir(&root).args(args));
+    let s = |p: &Path| p.to_string_lossy().into_owned();
+    let data = out.join("simk600");
+    if !data.join("ImageSets/val.txt").is_file() {
+        vfield("simulate", &["sim", "kitti", "--frames", "600", "--seed", "7", "--out", &s(&data)])?;
+    }
+    let config = root.join("crates/vfield-detect/configs/pointpillars_small.toml");
+    let mut text = std::fs::read_to_string(&config).with_context(|| format!("reading {}", config.display()))?;
+    for (from, to) in [
+        ("name = \"small\"", "name = \"small-learning-check\""),
+        ("epochs = 40", "epochs = 28"),
+        ("val_every = 10", "val_every = 7\nmax_val_frames = 150\ntime_limit_s = 1200.0"),
+    ] {
+        if !text.contains(from) {
+            bail!("{} no longer contains `{from}`: update the learning check", config.display());
+        }
+        text = text.replace(from, to);
+    }
+    std::fs::create_dir_all(&out).with_context(|| format!("creating {}", out.display()))?;
+    let check_config = out.join("pointpillars_small_learning_check.toml");
+    std::fs::write(&check_config, text).with_context(|| format!("writing {}", check_config.display()))?;
+    let run_dir = out.join("run");
+    let pred = out.join("pred");
+    vfield(
+        "train (resumes if interrupted)",
+        &["train", "--config", &s(&check_config), "--data", &s(&data), "--out", &s(&run_dir), "--quiet"],
+    )?;
+    vfield(
+        "predict on val",
+        &["predict", "--run", &s(&run_dir), "--data", &s(&data), "--split", "val", "--out", &s(&pred)],
+    )?;
+    vfield(
+        "evaluate Car on the whole val split",
+        &[
+            "eval",
+            "--gt",
+            &s(&data.join("training/label_2")),
+            "--pred",
+            &s(&pred),
+            "--split",
+            &s(&data.join("ImageSets/val.txt")),
+            "--classes",
+            "Car",
+            "--json",
+            &s(&out.join("eval.json")),
+        ],
+    )?;
+    println!(
+        "\nlearning check: metrics per epoch in {}, evaluation in {}",
+        s(&run_dir.join("metrics.json")),
+        s(&out.join("eval.json"))
+    );
+    Ok(())
 }
 
 /// The end-to-end run on the embedded default: simulate a small KITTI-like dataset, inspect it, train the tiny

@@ -38,7 +38,7 @@ fn wgpu_matches_flex_forward_and_backward() {
 
 #[test]
 fn wgpu_train_step_lowers_the_loss_on_one_frame() {
-    use burn::optim::{GradientsParams, Optimizer};
+    use burn::optim::GradientsParams;
     use vfield_detect::targets::GtBox;
     let cfg = Config::builtin("tiny").unwrap();
     let wgpu = device_by_name("wgpu").unwrap().autodiff();
@@ -53,7 +53,7 @@ fn wgpu_train_step_lowers_the_loss_on_one_frame() {
         let batch = PointBatch { frames: &frames, training: true };
         let (out, _) = model.forward_raw(&batch, None).unwrap();
         let loss = model.loss(&out, &targets).total;
-        losses.push(loss.clone().into_scalar().elem::<f32>());
+        losses.push(loss.clone().into_scalar::<f32>());
         let grads = GradientsParams::from_grads(loss.backward(), &model);
         model = optim.step(2e-3, model.clone(), grads);
     }
