@@ -16,7 +16,7 @@ tasks:
   learning-check
             vfield-detect's learning check (about 25 minutes on 2 cores): simulate 600 KITTI-like frames, train
             the small profile for 28 epochs (20-minute cap), predict and evaluate Car on the whole val split
-            (docs/BENCHMARKS.md); --out DIR (default target/learning-check)
+            (docs/BENCHMARKS.md); --out DIR (default target/learning-check), --epochs N (default 28)
 ";
 
 fn main() -> Result<()> {
@@ -108,22 +108,71 @@ fn vulkan_icd() -> Option<PathBuf> {
     found.into_iter().next()
 }
 
+/// The release `vfield` binary, built on demand, run from the repository root.
+struct Vfield {
+    root: PathBuf,
+    bin: PathBuf,
+}
+
+impl Vfield {
+    fn build(root: &Path) -> Result<Self> {
+        run("build the vfield binary", cargo(root).args(["build", "--release", "-q", "-p", "vfield-cli"]))?;
+        let target = std::env::var_os("CARGO_TARGET_DIR").map_or_else(|| root.join("target"), PathBuf::from);
+        Ok(Self { root: root.to_path_buf(), bin: target.join("release/vfield") })
+    }
+
+    fn run(&self, step: &str, args: &[&str]) -> Result<()> {
+        run(step, Command::new(&self.bin).current_dir(&self.root).args(args))
+    }
+
+    /// Predicts the val split of `data` with the run in `run_dir` into `pred`, then evaluates Car with the devkit's
+    /// semantics, writing the JSON metrics to `json`.
+    fn predict_and_evaluate(&self, data: &Path, run_dir: &Path, pred: &Path, json: &Path, step: &str) -> Result<()> {
+        let s = |p: &Path| p.to_string_lossy().into_owned();
+        self.run(
+            "predict on val",
+            &["predict", "--run", &s(run_dir), "--data", &s(data), "--split", "val", "--out", &s(pred)],
+        )?;
+        let (gt, split) = (data.join("training/label_2"), data.join("ImageSets/val.txt"));
+        self.run(
+            step,
+            &[
+                "eval",
+                "--gt",
+                &s(&gt),
+                "--pred",
+                &s(pred),
+                "--split",
+                &s(&split),
+                "--classes",
+                "Car",
+                "--json",
+                &s(json),
+            ],
+        )
+    }
+}
+
 /// The learning check of vfield-detect: the small profile on 300 simulated training frames, a 20-minute cap, then
 /// Car AP on all 300 val frames.
 fn learning_check(extra: &[String]) -> Result<()> {
     let root = root()?;
     let mut out = root.join("target/learning-check");
+    let mut epochs = "28".to_owned();
     let mut it = extra.iter();
     while let Some(a) = it.next() {
         match a.as_str() {
             "--out" => out = PathBuf::from(it.next().context("--out needs a directory")?),
-            other => bail!("unknown learning-check option `{other}` (known: --out DIR)"),
+            // Fewer epochs: a quick check of the plumbing, not the learning check.
+            "--epochs" => epochs = it.next().context("--epochs needs a number")?.clone(),
+            other => bail!("unknown learning-check option `{other}` (known: --out DIR, --epochs N)"),
         }
     }
-    run("build the vfield binary", cargo(&root).args(["build", "--release", "-q", "-p", "vfield-cli"]))?;
-    let target = std::env::var_os("CARGO_TARGET_DIR").map_or_else(|| root.join("target"), PathBuf::from);
-    let bin = target.join("release/vfield");
-    let vfield = |step: &str, args: &[&str]| run(step, Command::new(&bin).current_dir(&root).args(args));
+    if epochs.parse::<u32>().map_or(true, |e| e == 0) {
+        bail!("--epochs needs a positive number, got `{epochs}`");
+    }
+    let vf = Vfield::build(&root)?;
+    let vfield = |step: &str, args: &[&str]| vf.run(step, args);
     let s = |p: &Path| p.to_string_lossy().into_owned();
     let data = out.join("simk600");
     if !data.join("ImageSets/val.txt").is_file() {
@@ -133,7 +182,7 @@ fn learning_check(extra: &[String]) -> Result<()> {
     let mut text = std::fs::read_to_string(&config).with_context(|| format!("reading {}", config.display()))?;
     for (from, to) in [
         ("name = \"small\"", "name = \"small-learning-check\""),
-        ("epochs = 40", "epochs = 28"),
+        ("epochs = 40", &*format!("epochs = {epochs}")),
         ("val_every = 10", "val_every = 7\nmax_val_frames = 150\ntime_limit_s = 1200.0"),
     ] {
         if !text.contains(from) {
@@ -150,26 +199,7 @@ fn learning_check(extra: &[String]) -> Result<()> {
         "train (resumes if interrupted)",
         &["train", "--config", &s(&check_config), "--data", &s(&data), "--out", &s(&run_dir), "--quiet"],
     )?;
-    vfield(
-        "predict on val",
-        &["predict", "--run", &s(&run_dir), "--data", &s(&data), "--split", "val", "--out", &s(&pred)],
-    )?;
-    vfield(
-        "evaluate Car on the whole val split",
-        &[
-            "eval",
-            "--gt",
-            &s(&data.join("training/label_2")),
-            "--pred",
-            &s(&pred),
-            "--split",
-            &s(&data.join("ImageSets/val.txt")),
-            "--classes",
-            "Car",
-            "--json",
-            &s(&out.join("eval.json")),
-        ],
-    )?;
+    vf.predict_and_evaluate(&data, &run_dir, &pred, &out.join("eval.json"), "evaluate Car on the whole val split")?;
     println!(
         "\nlearning check: metrics per epoch in {}, evaluation in {}",
         s(&run_dir.join("metrics.json")),
@@ -193,17 +223,11 @@ fn demo(extra: &[String]) -> Result<()> {
             other => bail!("unknown demo option `{other}` (known: --out DIR, --frames N)"),
         }
     }
-    run("build the vfield binary", cargo(&root).args(["build", "--release", "-q", "-p", "vfield-cli"]))?;
-    let target = std::env::var_os("CARGO_TARGET_DIR").map_or_else(|| root.join("target"), PathBuf::from);
-    let bin = target.join("release/vfield");
+    let vf = Vfield::build(&root)?;
     let data = out.join("kitti-synth");
     let run_dir = out.join("run");
     let pred = out.join("pred");
-    let vfield = |step: &str, args: &[&str]| {
-        let mut c = Command::new(&bin);
-        c.current_dir(&root).args(args);
-        run(step, &mut c)
-    };
+    let vfield = |step: &str, args: &[&str]| vf.run(step, args);
     let s = |p: &Path| p.to_string_lossy().into_owned();
     if !data.join("ImageSets/val.txt").is_file() {
         vfield("simulate", &["sim", "kitti", "--frames", &frames, "--seed", "0", "--out", &s(&data)])?;
@@ -222,26 +246,7 @@ fn demo(extra: &[String]) -> Result<()> {
         "train (resumes if interrupted)",
         &["train", "--config", &s(&demo_config), "--data", &s(&data), "--out", &s(&run_dir)],
     )?;
-    vfield(
-        "predict on val",
-        &["predict", "--run", &s(&run_dir), "--data", &s(&data), "--split", "val", "--out", &s(&pred)],
-    )?;
-    vfield(
-        "evaluate (KITTI semantics, Car)",
-        &[
-            "eval",
-            "--gt",
-            &s(&data.join("training/label_2")),
-            "--pred",
-            &s(&pred),
-            "--split",
-            &s(&data.join("ImageSets/val.txt")),
-            "--classes",
-            "Car",
-            "--json",
-            &s(&out.join("metrics.json")),
-        ],
-    )?;
+    vf.predict_and_evaluate(&data, &run_dir, &pred, &out.join("metrics.json"), "evaluate (KITTI semantics, Car)")?;
     vfield("deformation demo", &["demo"])?;
     println!("\ndemo: outputs in {}", out.display());
     Ok(())
