@@ -52,6 +52,7 @@ pub mod pickle;
 pub mod png;
 pub mod points;
 pub mod predictions;
+pub mod sample_data;
 pub mod waymo;
 
 pub use atomic::write_atomic;

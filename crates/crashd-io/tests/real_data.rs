@@ -9,15 +9,7 @@ use crashd_io::infos::{read_dbinfos, read_infos};
 use crashd_io::{BinOptions, Class, FrameSource, KittiDir, KittiOptions, load_all};
 
 fn data_dir() -> Option<PathBuf> {
-    let p = std::env::var_os("VFIELD_SAMPLE_DATA")
-        .map(PathBuf::from)
-        .unwrap_or_else(|| Path::new(env!("CARGO_MANIFEST_DIR")).join("../../../shared/data"));
-    if p.join("kitti-sample").is_dir() {
-        Some(p)
-    } else {
-        eprintln!("skipped: sample data not found at {} (set VFIELD_SAMPLE_DATA)", p.display());
-        None
-    }
+    crashd_io::sample_data::locate(Path::new(env!("CARGO_MANIFEST_DIR")))
 }
 
 fn angle_diff(a: f64, b: f64) -> f64 {
