@@ -29,16 +29,19 @@ fn train_then_predict_on_simulated_frames() {
     .replace("train_split = \"\"", "train_split = \"train\"")
     .replace("val_split = \"\"", "val_split = \"val\"");
     std::fs::write(&cfg, text).unwrap();
-    let out = vfield(&[
-        "train",
-        "--config",
-        cfg.to_str().unwrap(),
-        "--data",
-        data.to_str().unwrap(),
-        "--out",
-        run.to_str().unwrap(),
-        "--quiet",
-    ]);
+    let train = || {
+        vfield(&[
+            "train",
+            "--config",
+            cfg.to_str().unwrap(),
+            "--data",
+            data.to_str().unwrap(),
+            "--out",
+            run.to_str().unwrap(),
+            "--quiet",
+        ])
+    };
+    let out = train();
     assert!(out.contains("epoch   2"), "{out}");
     for f in ["config.toml", "model.bpk", "metrics.json", "state.json"] {
         assert!(run.join(f).exists(), "{f}");
@@ -48,16 +51,7 @@ fn train_then_predict_on_simulated_frames() {
     assert_eq!(metrics.as_array().unwrap().len(), 2);
     assert!(metrics[1]["val"]["Car/3d/moderate/R40"].is_number(), "{metrics}");
     // Rerunning a finished run resumes at its end and trains nothing more.
-    let again = vfield(&[
-        "train",
-        "--config",
-        cfg.to_str().unwrap(),
-        "--data",
-        data.to_str().unwrap(),
-        "--out",
-        run.to_str().unwrap(),
-        "--quiet",
-    ]);
+    let again = train();
     assert!(again.contains("resumed after epoch 2"), "{again}");
 
     let out = vfield(&[

@@ -4,29 +4,17 @@
 use criterion::{Criterion, Throughput, criterion_group, criterion_main};
 use nalgebra::Point3;
 use std::hint::black_box;
-use vfield_geom::Box3;
-use vfield_geom::field::{FieldIndex, FieldParams, VectorField};
-use vfield_geom::rng::SplitMix64;
 
-/// A car of `n` points on its visible faces, 15 m ahead and a little to the left.
-fn car(n: usize, seed: u64) -> (Box3, Vec<[f32; 4]>) {
-    let b = Box3::new([15.0, 3.0, -0.95], [3.9, 1.6, 1.56], 0.4);
-    let mut rng = SplitMix64::new(seed);
-    let pts = (0..n)
-        .map(|_| {
-            let q = Point3::new(rng.uniform(-1.95, 1.95), rng.uniform(-0.8, 0.8), rng.uniform(-0.78, 0.78));
-            let p = b.velo_from_local(&q);
-            [p.x as f32, p.y as f32, p.z as f32, 0.3]
-        })
-        .collect();
-    (b, pts)
-}
+#[path = "support/bench_car.rs"]
+mod support;
+use support::bench_car;
+use vfield_geom::field::{FieldIndex, FieldParams, VectorField};
 
 fn bench_deform(c: &mut Criterion, tag: &str) {
     let params = FieldParams::default();
     let idx = FieldIndex::new(&params).unwrap();
     let field = VectorField::random_uniform(idx.lattice(), 0.3, 1);
-    let (b, pts) = car(2000, 7);
+    let (b, pts) = bench_car(2000, 7);
     let origin = Point3::origin();
     let mut g = c.benchmark_group(format!("deform_car_2000pts_k2/{tag}"));
     g.throughput(Throughput::Elements(pts.len() as u64));

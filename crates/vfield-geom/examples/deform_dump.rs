@@ -6,12 +6,15 @@
 //! Every case runs `FieldIndex::deform` (points moved in place) and `DeformPlan::displacements` on the plan it
 //! returned, so both public paths are checked against the independent Python formula.
 
+#[path = "../benches/support/bench_car.rs"]
+mod support;
 use std::error::Error;
 use std::fs;
 use std::hint::black_box;
 use std::io::Write;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
+use support::bench_car;
 
 use nalgebra::Point3;
 use serde_json::{Value, json};
@@ -83,20 +86,6 @@ fn write_atomic(path: &Path, bytes: &[u8]) -> Res<()> {
     }
     fs::rename(&tmp, path).map_err(|e| format!("{} -> {}: {e}", tmp.display(), path.display()))?;
     Ok(())
-}
-
-/// The car of the criterion bench (`benches/geom.rs`): `n` points uniform in the box, all inside.
-fn bench_car(n: usize, seed: u64) -> (Box3, Vec<[f32; 4]>) {
-    let b = Box3::new([15.0, 3.0, -0.95], [3.9, 1.6, 1.56], 0.4);
-    let mut rng = SplitMix64::new(seed);
-    let pts = (0..n)
-        .map(|_| {
-            let q = Point3::new(rng.uniform(-1.95, 1.95), rng.uniform(-0.8, 0.8), rng.uniform(-0.78, 0.78));
-            let p = b.velo_from_local(&q);
-            [p.x as f32, p.y as f32, p.z as f32, 0.3]
-        })
-        .collect();
-    (b, pts)
 }
 
 /// A LiDAR-like car: `n_car` points, most on the faces that look at the sensor (kept 1-20 mm inside so that
