@@ -62,6 +62,9 @@ fn cargo(root: &Path) -> Command {
     c
 }
 
+/// The cargo feature that compiles burn-wgpu into vfield-detect (and so into every crate of the workspace build).
+const WGPU_FEATURE: &str = "vfield-detect/wgpu";
+
 fn ci() -> Result<()> {
     let root = root()?;
     let data = sample_data(&root);
@@ -71,26 +74,27 @@ fn ci() -> Result<()> {
     }
     run("format", cargo(&root).args(["fmt", "--all", "--check"]))?;
     run("clippy", cargo(&root).args(["clippy", "--workspace", "--all-targets", "--", "-D", "warnings"]))?;
-    let mut test = cargo(&root);
-    test.args(["test", "--workspace"]);
-    if let Some(p) = &data {
-        test.env("VFIELD_SAMPLE_DATA", p);
-    }
-    run("tests", &mut test)?;
-    // The parallel (rayon) and serde paths of vfield-geom are behind features the workspace run leaves off.
-    let mut geom = cargo(&root);
-    geom.args(["test", "-p", "vfield-geom", "--all-features", "--lib", "--tests"]);
-    run("tests (vfield-geom, all features)", &mut geom)?;
-    // burn-wgpu on a Vulkan adapter (Mesa's software lavapipe on a machine without a GPU; `.ci/run` installs it
-    // through scripts/install-vulkan.sh): the same outputs and gradients as burn-flex, and a train step.
+    // burn-wgpu runs on a Vulkan adapter (Mesa's software lavapipe on a machine without a GPU; `.ci/run` installs
+    // it through scripts/install-vulkan.sh): `tests/backend_wgpu.rs` checks the same outputs and gradients as
+    // burn-flex, and a train step.
     let icd = vulkan_icd().context(
         "no Vulkan driver found (/usr/share/vulkan/icd.d is empty): run scripts/install-vulkan.sh, which installs \
          Mesa's software Vulkan driver, then rerun",
     )?;
     println!("vulkan driver: {}", icd.display());
-    let mut wgpu = cargo(&root);
-    wgpu.args(["test", "-p", "vfield-detect", "--features", "wgpu", "--test", "backend_wgpu"]);
-    run("tests (vfield-detect on burn-wgpu)", &mut wgpu)?;
+    // One build of the workspace tests, with burn-wgpu compiled in, so that burn is not compiled a second time
+    // with other features for the wgpu test (about 10 minutes on a fresh 2-core machine). Every test picks its
+    // device by name (`train::device_by_name`), so burn-flex stays the backend of all tests but the wgpu ones.
+    let mut test = cargo(&root);
+    test.args(["test", "--workspace", "--features", WGPU_FEATURE]);
+    if let Some(p) = &data {
+        test.env("VFIELD_SAMPLE_DATA", p);
+    }
+    run("tests (burn-wgpu compiled in)", &mut test)?;
+    // The parallel (rayon) and serde paths of vfield-geom are behind features the workspace run leaves off.
+    let mut geom = cargo(&root);
+    geom.args(["test", "-p", "vfield-geom", "--all-features", "--lib", "--tests"]);
+    run("tests (vfield-geom, all features)", &mut geom)?;
     println!("\nci: all steps passed");
     Ok(())
 }

@@ -205,7 +205,7 @@ impl Augmentor {
                     used[k] = true;
                     steps.push(Step::External(externals[k].clone()));
                 }
-                AugmentStep::GtSampling { groups } => {
+                AugmentStep::GtSampling { groups, .. } => {
                     if db.is_none() {
                         return Err(AugmentError::Config("gt_sampling needs a GT database (none was built)".into()));
                     }
@@ -276,9 +276,9 @@ impl Augmentor {
 
     fn builtin(&self, step: &AugmentStep, s: &mut Sample, rng: &mut SplitMix64) {
         match step {
-            AugmentStep::GtSampling { groups } => {
+            AugmentStep::GtSampling { groups, align_to_ground } => {
                 if let Some(db) = &self.db {
-                    gt_sample(s, db, groups, &self.class_names, rng);
+                    gt_sample(s, db, groups, &self.class_names, *align_to_ground, rng);
                 }
             }
             AugmentStep::External { .. } => {}
@@ -375,9 +375,17 @@ pub fn range_filter(s: &mut Sample, grid: &PillarGrid) {
 }
 
 /// OpenPCDet's `DataBaseSampler`: tops each class up to its group's count with database objects (at their own
-/// place, so their rays stay the sensor's), rejecting any that overlap a box in BEV, then removes the scene's
-/// points inside the sampled boxes and adds the objects' points.
-fn gt_sample(s: &mut Sample, db: &GtDatabase, groups: &[SampleGroup], class_names: &[String], rng: &mut SplitMix64) {
+/// place, so their rays stay the sensor's), rejecting any that overlap a box in BEV, optionally sets each one down
+/// on the scene's ground ([`ground_height`]), then removes the scene's points inside the sampled boxes and adds the
+/// objects' points.
+fn gt_sample(
+    s: &mut Sample,
+    db: &GtDatabase,
+    groups: &[SampleGroup],
+    class_names: &[String],
+    align_to_ground: bool,
+    rng: &mut SplitMix64,
+) {
     let mut added: Vec<&DbObject> = Vec::new();
     for g in groups {
         let Some(class) = class_names.iter().position(|c| *c == g.class_name) else { continue };
@@ -411,15 +419,147 @@ fn gt_sample(s: &mut Sample, db: &GtDatabase, groups: &[SampleGroup], class_name
     if added.is_empty() {
         return;
     }
-    let boxes: Vec<Box3> = added.iter().map(|o| o.box3).collect();
+    // The vertical shift of each sampled object: its box bottom onto the scene's ground plane under it.
+    let plane = if align_to_ground { ground_plane(&s.points, &s.boxes) } else { None };
+    let shifts: Vec<f64> = added
+        .iter()
+        .map(|o| {
+            let bottom = o.box3.center.z - 0.5 * o.box3.h();
+            plane.map_or(0.0, |g| g.height_at(o.box3.center.x, o.box3.center.y) - bottom)
+        })
+        .collect();
+    let boxes: Vec<Box3> = added
+        .iter()
+        .zip(&shifts)
+        .map(|(o, dz)| {
+            let mut b = o.box3;
+            b.center.z += dz;
+            b
+        })
+        .collect();
     let hit = vfield_geom::box_index_per_point(&s.points, &boxes, 0.0);
     let mut k = hit.iter();
     s.points.retain(|_| k.next().is_some_and(Option::is_none));
-    for o in added {
-        s.points.extend_from_slice(&o.points);
-        s.boxes.push(o.box3);
+    for ((o, b), dz) in added.iter().zip(boxes).zip(&shifts) {
+        let dz = *dz as f32;
+        s.points.extend(o.points.iter().map(|p| [p[0], p[1], p[2] + dz, p[3]]));
+        s.boxes.push(b);
         s.classes.push(o.class);
     }
+}
+
+/// A ground plane `z = c0 + c1 x + c2 y` in the sensor frame.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct GroundPlane {
+    /// `[c0, c1, c2]`.
+    pub coefficients: [f64; 3],
+}
+
+impl GroundPlane {
+    /// The plane's height at `(x, y)`.
+    #[must_use]
+    pub fn height_at(&self, x: f64, y: f64) -> f64 {
+        let [c0, c1, c2] = self.coefficients;
+        c0 + c1 * x + c2 * y
+    }
+}
+
+/// Side of the cells whose lowest points the ground plane is fitted to, metres.
+const GROUND_CELL_M: f32 = 1.5;
+/// Fewest points a cell needs to take part, and fewest cells for a plane.
+const GROUND_CELL_POINTS: u32 = 3;
+const GROUND_MIN_CELLS: usize = 10;
+/// After the first fit, the cells kept are those from 0.5 m below to this far above the plane, metres.
+const GROUND_BAND_M: f64 = 0.05;
+
+/// The scene's ground plane, fitted to the lowest point of each 1.5 m cell (points inside `boxes` left out) by
+/// least squares with outlier rejection: the first fit keeps the lowest 20 % of the cells (by residual), the next ones
+/// (until the kept set stops changing, at most 20 rounds) those from 0.5 m below to 5 cm above the plane, so kerbs, verges,
+/// walls, vegetation and occluded cells do not lift it. The frame-wide counterpart of KITTI's road-plane files (one
+/// plane per frame). On the simulator's streets (tilted ground with bumps, camera-view points as training loads
+/// them) it puts the labelled cars' box bottoms within 7 cm of the plane: `cargo run --release -p vfield-detect
+/// --example ground_check -- DIR` (numbers in `docs/METHOD.md`). `None` with fewer than 10 usable cells.
+#[must_use]
+pub fn ground_plane(points: &[[f32; 4]], boxes: &[Box3]) -> Option<GroundPlane> {
+    if points.is_empty() {
+        return None;
+    }
+    let in_box = vfield_geom::box_index_per_point(points, boxes, 0.0);
+    let (mut lo, mut hi) = ([f32::INFINITY; 2], [f32::NEG_INFINITY; 2]);
+    for p in points.iter().filter(|p| p[0].is_finite() && p[1].is_finite() && p[2].is_finite()) {
+        for k in 0..2 {
+            lo[k] = lo[k].min(p[k]);
+            hi[k] = hi[k].max(p[k]);
+        }
+    }
+    if !(lo[0] <= hi[0] && lo[1] <= hi[1]) {
+        return None;
+    }
+    // At most 1024 cells a side: stray far points land in the edge cells instead of growing the grid.
+    let cells = |k: usize| (((hi[k] - lo[k]) / GROUND_CELL_M) as usize + 1).min(1024);
+    let (nx, ny) = (cells(0), cells(1));
+    // Per cell: its lowest point and how many points fell in it.
+    let mut lowest: Vec<([f32; 3], u32)> = vec![([0.0, 0.0, f32::INFINITY], 0); nx * ny];
+    for (p, inside) in points.iter().zip(&in_box) {
+        if inside.is_some() || !(p[0].is_finite() && p[1].is_finite() && p[2].is_finite()) {
+            continue;
+        }
+        let ix = (((p[0] - lo[0]) / GROUND_CELL_M) as usize).min(nx - 1);
+        let iy = (((p[1] - lo[1]) / GROUND_CELL_M) as usize).min(ny - 1);
+        let c = &mut lowest[iy * nx + ix];
+        c.1 += 1;
+        if p[2] < c.0[2] {
+            c.0 = [p[0], p[1], p[2]];
+        }
+    }
+    let pts: Vec<[f64; 3]> = lowest
+        .iter()
+        .filter(|c| c.1 >= GROUND_CELL_POINTS)
+        .map(|c| [f64::from(c.0[0]), f64::from(c.0[1]), f64::from(c.0[2])])
+        .collect();
+    if pts.len() < GROUND_MIN_CELLS {
+        return None;
+    }
+    let mut keep = vec![true; pts.len()];
+    let mut plane = None;
+    for round in 0..20 {
+        let Some(fit) = fit_plane(&pts, &keep) else { break };
+        plane = Some(fit);
+        let residual: Vec<f64> = pts.iter().map(|p| p[2] - fit.height_at(p[0], p[1])).collect();
+        // The first round keeps the lowest fifth of the cells (however far the plain fit is from them), the next
+        // ones a band around the plane.
+        let next: Vec<bool> = if round == 0 {
+            let mut r = residual.clone();
+            r.sort_by(f64::total_cmp);
+            let upper = r[(r.len() * 2) / 10];
+            residual.iter().map(|r| *r <= upper).collect()
+        } else {
+            residual.iter().map(|r| *r < GROUND_BAND_M && *r > -0.5).collect()
+        };
+        if next == keep || next.iter().filter(|k| **k).count() < GROUND_MIN_CELLS {
+            break;
+        }
+        keep = next;
+    }
+    plane
+}
+
+/// Least-squares plane through the kept points (normal equations); `None` when they are too few or collinear.
+fn fit_plane(pts: &[[f64; 3]], keep: &[bool]) -> Option<GroundPlane> {
+    let mut ata = nalgebra::Matrix3::<f64>::zeros();
+    let mut atb = nalgebra::Vector3::<f64>::zeros();
+    let mut n = 0usize;
+    for (p, _) in pts.iter().zip(keep).filter(|(_, k)| **k) {
+        let a = nalgebra::Vector3::new(1.0, p[0], p[1]);
+        ata += a * a.transpose();
+        atb += a * p[2];
+        n += 1;
+    }
+    if n < 3 {
+        return None;
+    }
+    let c = ata.lu().solve(&atb)?;
+    c.iter().all(|v| v.is_finite()).then_some(GroundPlane { coefficients: [c[0], c[1], c[2]] })
 }
 
 #[cfg(test)]
@@ -497,6 +637,69 @@ mod tests {
         let aug = Augmentor::new(&cfg.augment, grid(), &["Car".to_string()], Some(db), vec![ext]).unwrap();
         let names = aug.step_names();
         assert_eq!(names[..3], ["gt_sampling".to_string(), "external:sn".to_string(), "world_flip".to_string()]);
+    }
+
+    /// A 24 x 24 m ground patch around `(x, y)`, height `z` there and tilted by `slope` along x, with a wall of
+    /// taller points and a bush beside it.
+    fn ground_patch(x: f32, y: f32, z: f32, slope: f32) -> Vec<[f32; 4]> {
+        let mut p = Vec::new();
+        for i in 0..60 {
+            for j in 0..60 {
+                let (dx, dy) = (i as f32 * 0.4 - 12.0, j as f32 * 0.4 - 12.0);
+                p.push([x + dx, y + dy, z + slope * dx + 0.01 * ((i * 7 + j * 3) % 5) as f32, 0.1]);
+            }
+        }
+        p.extend((0..400).map(|k| [x + 6.0, y - 8.0 + k as f32 * 0.04, z + 0.3 + (k % 10) as f32 * 0.2, 0.4]));
+        p.extend((0..100).map(|k| [x - 5.0 + (k % 5) as f32 * 0.1, y + 6.0, z + 0.4 + (k / 5) as f32 * 0.05, 0.2]));
+        p
+    }
+
+    #[test]
+    fn ground_plane_fits_the_lowest_layer_not_walls_or_cars() {
+        let car = Box3::new([20.0, 2.0, -1.23 + 0.75], [4.0, 1.7, 1.5], 0.3);
+        let mut points = ground_patch(20.0, 2.0, -1.23, 0.02);
+        points.extend(car_points(&car, 300));
+        let g = ground_plane(&points, &[car]).unwrap();
+        for (x, y) in [(20.0, 2.0), (10.0, -8.0), (30.0, 12.0)] {
+            let want = -1.23 + 0.02 * (x - 20.0);
+            assert!((g.height_at(x, y) - want).abs() < 0.03, "({x}, {y}): {} vs {want}", g.height_at(x, y));
+        }
+        assert!(ground_plane(&points[..5], &[]).is_none());
+        assert!(ground_plane(&[], &[]).is_none());
+    }
+
+    #[test]
+    fn gt_sampling_sets_objects_down_on_the_scene_ground() {
+        // The database car stands on ground at -1.73 in its frame; the scene's ground there is 0.5 m higher.
+        let car = Box3::new([20.0, 2.0, -1.73 + 0.75], [4.0, 1.7, 1.5], 0.3);
+        let mut source = scene("src", &[car]);
+        source.points.extend(ground_patch(20.0, 2.0, -1.73, 0.0));
+        let db = GtDatabase::build(&[source]);
+        let target =
+            Sample { id: "dst".into(), points: ground_patch(20.0, 2.0, -1.23, 0.01), boxes: vec![], classes: vec![] };
+        let group = [SampleGroup { class_name: "Car".into(), count: 1, min_points: 5 }];
+        let names = ["Car".to_string()];
+        let run = |align: bool| {
+            let mut s = target.clone();
+            gt_sample(&mut s, &db, &group, &names, align, &mut SplitMix64::new(3));
+            s
+        };
+        let aligned = run(true);
+        assert_eq!(aligned.boxes.len(), 1);
+        let b = aligned.boxes[0];
+        let bottom = b.center.z - 0.5 * b.h();
+        assert!((bottom - -1.23).abs() < 0.03, "bottom {bottom}");
+        // The object's points moved with the box: all of them are still inside it.
+        let inside = vfield_geom::count_points_in_boxes(&aligned.points, &aligned.boxes, 1e-4)[0];
+        assert_eq!(inside as usize, db.objects[0].points.len());
+        // Off: the object keeps its own height (and floats 0.5 m below the scene's ground here).
+        let kept = run(false);
+        assert!((kept.boxes[0].center.z - car.center.z).abs() < 1e-12);
+        // No ground to fit: the object keeps its own height.
+        let mut bare = target.clone();
+        bare.points.clear();
+        gt_sample(&mut bare, &db, &group, &names, true, &mut SplitMix64::new(3));
+        assert!((bare.boxes[0].center.z - car.center.z).abs() < 1e-12);
     }
 
     #[test]

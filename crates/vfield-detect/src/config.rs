@@ -516,6 +516,11 @@ pub enum AugmentStep {
     GtSampling {
         /// Per-class targets.
         groups: Vec<SampleGroup>,
+        /// Set each sampled object down on the scene's ground under it (OpenPCDet's `USE_ROAD_PLANE`, with the
+        /// ground estimated from the scene's own points since there are no plane files): an object copied from
+        /// another frame otherwise floats or sinks by the difference of the two frames' ground heights there.
+        #[serde(default = "yes")]
+        align_to_ground: bool,
     },
     /// A deformation supplied by the caller under this name (e.g. the 3D-VField augmentation); runs in the sensor
     /// frame, so it must come before the global transforms.
@@ -544,10 +549,15 @@ pub enum AugmentStep {
     RangeFilter,
 }
 
+fn yes() -> bool {
+    true
+}
+
 fn default_augment() -> Vec<AugmentStep> {
     vec![
         AugmentStep::GtSampling {
             groups: vec![SampleGroup { class_name: "Car".to_string(), count: 15, min_points: 5 }],
+            align_to_ground: true,
         },
         AugmentStep::WorldFlip { axes: vec!["x".to_string()] },
         AugmentStep::WorldRotation { range_rad: [-std::f64::consts::FRAC_PI_4, std::f64::consts::FRAC_PI_4] },
