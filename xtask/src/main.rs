@@ -14,7 +14,7 @@ tasks:
             Vulkan driver: scripts/install-vulkan.sh): exactly what .ci/run runs
   demo      the end-to-end run on the embedded default (see README)
   learning-check
-            vfield-detect's learning check (about 25 minutes on 2 cores): simulate 600 KITTI-like frames, train
+            vfield-detect's learning check (about 17 minutes on 2 cores): simulate 600 KITTI-like frames, train
             the small profile for 28 epochs (20-minute cap), predict and evaluate Car on the whole val split
             (docs/BENCHMARKS.md); --out DIR (default target/learning-check), --epochs N (default 28)
 ";
