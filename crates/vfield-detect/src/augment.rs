@@ -376,7 +376,7 @@ pub fn range_filter(s: &mut Sample, grid: &PillarGrid) {
 
 /// OpenPCDet's `DataBaseSampler`: tops each class up to its group's count with database objects (at their own
 /// place, so their rays stay the sensor's), rejecting any that overlap a box in BEV, optionally sets each one down
-/// on the scene's ground ([`ground_height`]), then removes the scene's points inside the sampled boxes and adds the
+/// on the scene's ground ([`ground_plane`]), then removes the scene's points inside the sampled boxes and adds the
 /// objects' points.
 fn gt_sample(
     s: &mut Sample,
@@ -473,12 +473,13 @@ const GROUND_MIN_CELLS: usize = 10;
 const GROUND_BAND_M: f64 = 0.05;
 
 /// The scene's ground plane, fitted to the lowest point of each 1.5 m cell (points inside `boxes` left out) by
-/// least squares with outlier rejection: the first fit keeps the lowest 20 % of the cells (by residual), the next ones
-/// (until the kept set stops changing, at most 20 rounds) those from 0.5 m below to 5 cm above the plane, so kerbs, verges,
-/// walls, vegetation and occluded cells do not lift it. The frame-wide counterpart of KITTI's road-plane files (one
-/// plane per frame). On the simulator's streets (tilted ground with bumps, camera-view points as training loads
-/// them) it puts the labelled cars' box bottoms within 7 cm of the plane: `cargo run --release -p vfield-detect
-/// --example ground_check -- DIR` (numbers in `docs/METHOD.md`). `None` with fewer than 10 usable cells.
+/// least squares with outlier rejection: the first fit keeps the lowest 20 % of the cells (by residual), the next
+/// ones (until the kept set stops changing, at most 20 rounds) those from 0.5 m below to 5 cm above the plane, so
+/// kerbs, verges, walls, vegetation and occluded cells do not lift it. The frame-wide counterpart of KITTI's
+/// road-plane files (one plane per frame). On the simulator's streets (tilted ground with bumps, camera-view points
+/// as training loads them) 97 % of the labelled cars' box bottoms lie within 5.5 cm of it: `cargo run --release -p
+/// vfield-detect --example ground_check -- DIR SPLIT FRAMES` (numbers in `docs/METHOD.md`). `None` with fewer than
+/// 10 usable cells.
 #[must_use]
 pub fn ground_plane(points: &[[f32; 4]], boxes: &[Box3]) -> Option<GroundPlane> {
     if points.is_empty() {
