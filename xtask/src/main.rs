@@ -157,21 +157,30 @@ impl Vfield {
     }
 }
 
+/// The options of a task that takes `--out DIR` (default `out`) and `--<name> N` (default `default`, returned as
+/// written; the task checks the number).
+fn out_and_number(task: &str, extra: &[String], out: PathBuf, name: &str, default: &str) -> Result<(PathBuf, String)> {
+    let (mut out, mut value) = (out, default.to_owned());
+    let flag = format!("--{name}");
+    let mut it = extra.iter();
+    while let Some(a) = it.next() {
+        if a == "--out" {
+            out = PathBuf::from(it.next().context("--out needs a directory")?);
+        } else if *a == flag {
+            value = it.next().with_context(|| format!("{flag} needs a number"))?.clone();
+        } else {
+            bail!("unknown {task} option `{a}` (known: --out DIR, {flag} N)");
+        }
+    }
+    Ok((out, value))
+}
+
 /// The learning check of vfield-detect: the small profile on 300 simulated training frames, a 20-minute cap, then
 /// Car AP on all 300 val frames.
 fn learning_check(extra: &[String]) -> Result<()> {
     let root = root()?;
-    let mut out = root.join("target/learning-check");
-    let mut epochs = "28".to_owned();
-    let mut it = extra.iter();
-    while let Some(a) = it.next() {
-        match a.as_str() {
-            "--out" => out = PathBuf::from(it.next().context("--out needs a directory")?),
-            // Fewer epochs: a quick check of the plumbing, not the learning check.
-            "--epochs" => epochs = it.next().context("--epochs needs a number")?.clone(),
-            other => bail!("unknown learning-check option `{other}` (known: --out DIR, --epochs N)"),
-        }
-    }
+    // Fewer epochs: a quick check of the plumbing, not the learning check.
+    let (out, epochs) = out_and_number("learning-check", extra, root.join("target/learning-check"), "epochs", "28")?;
     if epochs.parse::<u32>().map_or(true, |e| e == 0) {
         bail!("--epochs needs a positive number, got `{epochs}`");
     }
@@ -217,16 +226,7 @@ fn learning_check(extra: &[String]) -> Result<()> {
 /// the field deformation. Outputs go to `target/demo/` (or `--out DIR`); `--frames N` sizes the dataset.
 fn demo(extra: &[String]) -> Result<()> {
     let root = root()?;
-    let mut out = root.join("target/demo");
-    let mut frames = "40".to_owned();
-    let mut it = extra.iter();
-    while let Some(a) = it.next() {
-        match a.as_str() {
-            "--out" => out = PathBuf::from(it.next().context("--out needs a directory")?),
-            "--frames" => frames = it.next().context("--frames needs a number")?.clone(),
-            other => bail!("unknown demo option `{other}` (known: --out DIR, --frames N)"),
-        }
-    }
+    let (out, frames) = out_and_number("demo", extra, root.join("target/demo"), "frames", "40")?;
     let vf = Vfield::build(&root)?;
     let data = out.join("kitti-synth");
     let run_dir = out.join("run");
