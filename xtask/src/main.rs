@@ -14,9 +14,10 @@ tasks:
             Vulkan driver: scripts/install-vulkan.sh): exactly what .ci/run runs
   demo      the end-to-end run on the embedded default (see README)
   learning-check
-            vfield-detect's learning check (about 17 minutes on 2 cores): simulate 600 KITTI-like frames, train
-            the small profile for 28 epochs (20-minute cap), predict and evaluate Car on the whole val split
-            (docs/BENCHMARKS.md); --out DIR (default target/learning-check), --epochs N (default 28)
+            vfield-detect's learning check (about 22 minutes on 2 cores): simulate 600 KITTI-like frames, train
+            the small profile for 32 epochs in at most 20 minutes (fewer epochs when they would not fit: the
+            schedule is shortened, not cut), predict and evaluate Car on the whole val split
+            (docs/BENCHMARKS.md); --out DIR (default target/learning-check), --epochs N (default 32)
 ";
 
 fn main() -> Result<()> {
@@ -175,12 +176,13 @@ fn out_and_number(task: &str, extra: &[String], out: PathBuf, name: &str, defaul
     Ok((out, value))
 }
 
-/// The learning check of vfield-detect: the small profile on 300 simulated training frames, a 20-minute cap, then
-/// Car AP on all 300 val frames.
+/// The learning check of vfield-detect: the small profile on 300 simulated training frames, 20 minutes of training
+/// at most (the one-cycle schedule shortened to the epochs that fit, `train.fit_time_limit`), then Car AP on all
+/// 300 val frames.
 fn learning_check(extra: &[String]) -> Result<()> {
     let root = root()?;
     // Fewer epochs: a quick check of the plumbing, not the learning check.
-    let (out, epochs) = out_and_number("learning-check", extra, root.join("target/learning-check"), "epochs", "28")?;
+    let (out, epochs) = out_and_number("learning-check", extra, root.join("target/learning-check"), "epochs", "32")?;
     if epochs.parse::<u32>().map_or(true, |e| e == 0) {
         bail!("--epochs needs a positive number, got `{epochs}`");
     }

@@ -167,6 +167,34 @@ fn split_file_and_group_breakdown_and_asr() {
 }
 
 #[test]
+fn box_errors_report_matched_pairs_and_oracle_rows() {
+    let tmp = tempfile::tempdir().unwrap();
+    let (gt, pred) = setup(tmp.path());
+    let out = vfield()
+        .args(["eval", "--gt"])
+        .arg(&gt)
+        .arg("--pred")
+        .arg(&pred)
+        .args(["--classes", "Car", "--box-errors"])
+        .output()
+        .unwrap();
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    // Three of the four cars have a prediction within 1 m (the fourth has no prediction file; the far false
+    // positive matches nothing). The predictions differ from the ground truth only in x / depth.
+    assert!(stdout.contains("(3 of 4 ground-truth boxes matched"), "{stdout}");
+    assert!(stdout.contains("| length | +0.000 | 0.000 | 0.000 |"), "{stdout}");
+    assert!(stdout.contains("| bottom | +0.000 | 0.000 | 0.000 |"), "{stdout}");
+    // Depth errors 0, 0.1, 0.05 m: median 0.05, all along the ray (up to the cars' small lateral offsets).
+    let along = stdout.lines().find(|l| l.starts_with("| along the ray |")).unwrap();
+    let median: f64 = along.split('|').nth(3).unwrap().trim().parse().unwrap();
+    assert!((median - 0.05).abs() < 0.01, "{along}");
+    for row in ["| as predicted |", "| vertical (bottom, height) |", "| length (near face kept) |"] {
+        assert!(stdout.contains(row), "{row} missing: {stdout}");
+    }
+}
+
+#[test]
 fn malformed_line_is_an_error_naming_file_and_line() {
     let tmp = tempfile::tempdir().unwrap();
     let (gt, pred) = setup(tmp.path());

@@ -412,11 +412,15 @@ pub struct PostConfig {
     pub pre_nms_max: usize,
     /// Boxes kept after NMS.
     pub post_nms_max: usize,
+    /// Box voting: each kept box becomes the score-weighted mean of the candidates (those that entered NMS,
+    /// itself included) whose BEV IoU with it is at least this (centre, size, and yaw modulo pi about its own;
+    /// its score and heading stay). `0` turns voting off: plain NMS, as in OpenPCDet.
+    pub vote_iou: f32,
 }
 
 impl Default for PostConfig {
     fn default() -> Self {
-        Self { score_threshold: 0.1, nms_iou_threshold: 0.01, pre_nms_max: 4096, post_nms_max: 500 }
+        Self { score_threshold: 0.1, nms_iou_threshold: 0.01, pre_nms_max: 4096, post_nms_max: 500, vote_iou: 0.0 }
     }
 }
 
@@ -452,8 +456,14 @@ pub struct TrainConfig {
     pub max_train_frames: usize,
     /// Use at most this many validation frames (0: all).
     pub max_val_frames: usize,
-    /// Stop after this many seconds of training (0: no limit); the current epoch is finished and checkpointed.
+    /// Stop after this many seconds of training in one call (0: no limit); the current epoch is finished and
+    /// checkpointed.
     pub time_limit_s: f64,
+    /// With a time limit: after each epoch, when the epochs left would not fit in the time left at the mean epoch
+    /// time so far (validation included), shorten the planned epochs to those that fit, so that the one-cycle
+    /// schedule still anneals to its end instead of being cut off at a high learning rate. The run then depends
+    /// on the machine's speed (the epochs it fits), not only on the seed. `false`: stop where the limit falls.
+    pub fit_time_limit: bool,
 }
 
 impl Default for TrainConfig {
@@ -474,6 +484,7 @@ impl Default for TrainConfig {
             max_train_frames: 0,
             max_val_frames: 0,
             time_limit_s: 0.0,
+            fit_time_limit: true,
         }
     }
 }

@@ -47,6 +47,39 @@ pub fn nms_bev(boxes: &[Box3], scores: &[f32], iou_threshold: f64, max_keep: usi
     keep
 }
 
+/// Box voting: the score-weighted mean of `boxes[kept]` and every box whose BEV IoU with it is at least
+/// `vote_iou` (centre, size, and yaw as an offset modulo pi from the kept box's, so a member facing the other way
+/// votes for the same footprint; the kept box's heading is kept). Boxes with a non-positive or non-finite score
+/// or a non-finite parameter do not vote.
+#[must_use]
+pub fn vote(boxes: &[Box3], scores: &[f32], kept: usize, vote_iou: f64) -> Box3 {
+    let k = boxes[kept];
+    let rk = 0.5 * k.size.x.hypot(k.size.y);
+    let (mut wsum, mut c, mut s, mut dyaw, mut voters) = (0.0f64, [0.0f64; 3], [0.0f64; 3], 0.0f64, 0usize);
+    for (i, (b, &w)) in boxes.iter().zip(scores).enumerate() {
+        let w = f64::from(w);
+        if !(w > 0.0 && w.is_finite() && b.to_array().iter().all(|v| v.is_finite())) {
+            continue;
+        }
+        let d = (b.center.x - k.center.x).hypot(b.center.y - k.center.y);
+        if d >= rk + 0.5 * b.size.x.hypot(b.size.y) || vfield_geom::iou_bev(&k, b) < vote_iou {
+            continue;
+        }
+        wsum += w;
+        voters += usize::from(i != kept);
+        for a in 0..3 {
+            c[a] += w * b.center[a];
+            s[a] += w * b.size[a];
+        }
+        dyaw += w * vfield_geom::wrap_angle(2.0 * (b.yaw - k.yaw)) / 2.0;
+    }
+    // A box with no other voter stays bit for bit as it is.
+    if wsum <= 0.0 || voters == 0 {
+        return k;
+    }
+    Box3::new(c.map(|v| v / wsum), s.map(|v| v / wsum), vfield_geom::wrap_angle(k.yaw + dyaw / wsum))
+}
+
 /// Sigmoid.
 #[must_use]
 pub fn sigmoid(x: f32) -> f32 {
@@ -54,7 +87,8 @@ pub fn sigmoid(x: f32) -> f32 {
 }
 
 /// Turns one frame's raw outputs into detections: class-agnostic scores (the best class per anchor), score
-/// threshold, top `pre_nms_max`, decoding with the direction bin, rotated NMS, top `post_nms_max`.
+/// threshold, top `pre_nms_max`, decoding with the direction bin, rotated NMS, top `post_nms_max`, and box
+/// voting among the NMS candidates when `post.vote_iou > 0` (see [`vote`]).
 ///
 /// `cls_logits` is `[anchors * classes]`, `residuals` `[anchors * 7]`, `dir_logits` `[anchors * bins]` or empty.
 #[must_use]
@@ -115,9 +149,13 @@ pub fn decode_frame(
         post.nms_iou_threshold as f64,
         post.post_nms_max,
     );
+    let voting: Vec<f32> = scores.iter().zip(&finite).map(|(s, f)| if *f { *s } else { 0.0 }).collect();
     keep.into_iter()
         .filter(|&i| finite[i])
-        .map(|i| Detection { box3: boxes[i], score: scores[i], class: cand[i].1, anchor: cand[i].0 })
+        .map(|i| {
+            let box3 = if post.vote_iou > 0.0 { vote(&boxes, &voting, i, f64::from(post.vote_iou)) } else { boxes[i] };
+            Detection { box3, score: scores[i], class: cand[i].1, anchor: cand[i].0 }
+        })
         .collect()
 }
 
@@ -185,5 +223,49 @@ mod tests {
         assert!((d.box3.center.x as f32 - (grid.boxes[a][0] + 0.05 * diag)).abs() < 1e-4);
         // Anchor yaw 0, bin 1: heading 0 (the bin of yaw 0 is 1, see the coder).
         assert!(d.box3.yaw.abs() < 1e-4, "{}", d.box3.yaw);
+
+        // With voting, the kept box moves towards the suppressed neighbour by its share of the scores.
+        let mut post = cfg.post.clone();
+        post.vote_iou = 0.3;
+        let voted = decode_frame(&grid, &coder, &post, 1, &cls, &res, &dir);
+        assert_eq!(voted.len(), 1);
+        let decoded = |i: usize| {
+            let r: [f32; 7] = std::array::from_fn(|k| res[i * 7 + k]);
+            let b = coder.decode(&r, &grid.boxes[i]).map(f64::from);
+            Box3::new([b[0], b[1], b[2]], [b[3], b[4], b[5]], b[6])
+        };
+        let (ka, kb) = (decoded(a), decoded(a + 2));
+        assert!(vfield_geom::iou_bev(&ka, &kb) >= 0.3, "the neighbour must overlap for this test");
+        let (wa, wb) = (f64::from(sigmoid(3.0)), f64::from(sigmoid(1.0)));
+        let want = (wa * ka.center.x + wb * kb.center.x) / (wa + wb);
+        assert!((voted[0].box3.center.x - want).abs() < 1e-4, "{} vs {want}", voted[0].box3.center.x);
+        assert_eq!((voted[0].score, voted[0].anchor), (d.score, d.anchor));
+    }
+
+    #[test]
+    fn voting_averages_overlapping_boxes_by_score() {
+        let boxes = [
+            Box3::new([10.0, 0.0, -1.0], [4.0, 1.6, 1.5], 0.1),
+            // Overlaps the first (IoU about 0.8), facing the other way: votes for the same footprint.
+            Box3::new([10.3, 0.1, -0.9], [4.2, 1.6, 1.6], 0.2 + std::f64::consts::PI),
+            // Overlaps by less than 0.5: no vote.
+            Box3::new([12.5, 0.0, -1.0], [4.0, 1.6, 1.5], 0.1),
+            // Not finite, or no score: no vote.
+            Box3::new([10.0, 0.0, f64::NAN], [4.0, 1.6, 1.5], 0.1),
+            Box3::new([10.1, 0.0, -5.0], [4.0, 1.6, 1.5], 0.1),
+        ];
+        let scores = [0.6f32, 0.2, 0.9, 0.9, 0.0];
+        assert!(vfield_geom::iou_bev(&boxes[0], &boxes[1]) > 0.5);
+        assert!(vfield_geom::iou_bev(&boxes[0], &boxes[2]) < 0.5);
+        let v = vote(&boxes, &scores, 0, 0.5);
+        let (w0, w1) = (0.6f64, f64::from(0.2f32));
+        let mean = |a: f64, b: f64| (w0 * a + w1 * b) / (w0 + w1);
+        assert!((v.center.x - mean(10.0, 10.3)).abs() < 1e-6);
+        assert!((v.center.z - mean(-1.0, -0.9)).abs() < 1e-6);
+        assert!((v.size.x - mean(4.0, 4.2)).abs() < 1e-6 && (v.size.z - mean(1.5, 1.6)).abs() < 1e-6);
+        // Yaw: 0.1 plus the mean offset modulo pi (0.1 for the second box); the kept box's heading stays.
+        assert!((v.yaw - mean(0.1, 0.2)).abs() < 1e-6, "{}", v.yaw);
+        // A threshold above every overlap leaves the box as it is.
+        assert_eq!(vote(&boxes, &scores, 0, 0.99), boxes[0]);
     }
 }

@@ -77,6 +77,10 @@ pub struct EpochMetrics {
     pub frames_per_s: f64,
     /// Seconds the epoch took.
     pub seconds: f64,
+    /// Epochs the schedule planned at the end of this epoch: the configured number, or fewer once the time limit
+    /// shortened it (`train.fit_time_limit`).
+    #[serde(default)]
+    pub planned_epochs: usize,
     /// Validation AP (`class/metric/difficulty/R40`...), when validated this epoch.
     #[serde(default, skip_serializing_if = "std::collections::BTreeMap::is_empty")]
     pub val: std::collections::BTreeMap<String, f64>,
@@ -89,6 +93,10 @@ pub struct RunState {
     pub epochs_done: usize,
     /// Optimiser steps taken.
     pub steps_done: usize,
+    /// Epochs the one-cycle schedule runs over: `train.epochs`, or fewer once the time limit shortened it
+    /// (0 in a state written before this field: read as `train.epochs`).
+    #[serde(default)]
+    pub planned_epochs: usize,
     /// Per-epoch history.
     pub history: Vec<EpochMetrics>,
     /// Checkpoint files of the last epoch, relative to the run directory.
@@ -104,6 +112,8 @@ pub struct TrainReport {
     pub history: Vec<EpochMetrics>,
     /// Epoch the run resumed from (0 for a fresh run).
     pub resumed_from: usize,
+    /// Epochs the schedule ran over: `train.epochs`, or fewer when the time limit shortened it.
+    pub planned_epochs: usize,
     /// The trained model, in inference mode.
     pub model: PointPillars,
 }
@@ -173,6 +183,24 @@ fn write_json<T: Serialize>(path: &Path, v: &T) -> Result<(), TrainError> {
     crashd_io::write_atomic(path, text.as_bytes()).map_err(|e| run_err(path, e))
 }
 
+/// The epochs a time-limited schedule plans after `done` epochs, `epochs_timed` of which took `elapsed_s` in
+/// this call: `done` plus the whole epochs of the mean length that fit in what is left of `limit_s`, at most
+/// `configured` (and never fewer than `done`; the configured number while nothing has been timed).
+fn plan_epochs(configured: usize, done: usize, elapsed_s: f64, epochs_timed: usize, limit_s: f64) -> usize {
+    let per_epoch = elapsed_s / epochs_timed.max(1) as f64;
+    if per_epoch.is_nan() || per_epoch <= 0.0 {
+        return configured.max(done); // nothing timed yet: nothing to fit
+    }
+    let left = limit_s - elapsed_s;
+    let fits = if left > 0.0 {
+        let n = (left / per_epoch).floor();
+        if n.is_finite() { n as usize } else { usize::MAX }
+    } else {
+        0
+    };
+    configured.min(done.saturating_add(fits)).max(done)
+}
+
 /// Seed of sample `i` in epoch `e`: independent of batching and thread count.
 fn sample_seed(seed: u64, epoch: usize, i: usize) -> u64 {
     let mut r = vfield_geom::rng::SplitMix64::new(seed ^ ((epoch as u64) << 32) ^ (i as u64).wrapping_mul(0x9E37_79B9));
@@ -215,6 +243,7 @@ pub fn train(
     let mut state = RunState {
         epochs_done: 0,
         steps_done: 0,
+        planned_epochs: cfg.train.epochs,
         history: Vec::new(),
         model_file: String::new(),
         optim_file: String::new(),
@@ -235,6 +264,9 @@ pub fn train(
         cfg.save(&cfg_path)?;
     }
     let resumed_from = state.epochs_done;
+    if state.planned_epochs == 0 || state.planned_epochs > cfg.train.epochs {
+        state.planned_epochs = cfg.train.epochs;
+    }
 
     let class_names = cfg.model.class_names();
     let grid = PillarGrid::new(&cfg.model.voxel);
@@ -244,9 +276,12 @@ pub fn train(
 
     let bs = cfg.train.batch_size.max(1);
     let steps_per_epoch = train.len().div_ceil(bs);
-    let total_steps = steps_per_epoch * cfg.train.epochs;
-    let bar =
-        if opts.progress { indicatif::ProgressBar::new(total_steps as u64) } else { indicatif::ProgressBar::hidden() };
+    let planned_steps = steps_per_epoch * state.planned_epochs;
+    let bar = if opts.progress {
+        indicatif::ProgressBar::new(planned_steps as u64)
+    } else {
+        indicatif::ProgressBar::hidden()
+    };
     bar.set_style(
         indicatif::ProgressStyle::with_template("{elapsed_precise} [{bar:30}] {pos}/{len} steps  {msg}")
             .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
@@ -254,7 +289,7 @@ pub fn train(
     bar.set_position(state.steps_done as u64);
     let started = Instant::now();
     let mut epochs_this_call = 0usize;
-    while state.epochs_done < cfg.train.epochs {
+    while state.epochs_done < state.planned_epochs {
         if opts.stop_after_epochs.is_some_and(|n| epochs_this_call >= n) {
             break;
         }
@@ -289,7 +324,7 @@ pub fn train(
             if !l.is_finite() {
                 return Err(TrainError::Diverged { epoch, step: state.steps_done, loss: l });
             }
-            lr = one_cycle_lr(&cfg.train, state.steps_done, total_steps);
+            lr = one_cycle_lr(&cfg.train, state.steps_done, steps_per_epoch * state.planned_epochs);
             let grads = GradientsParams::from_grads(parts.total.backward(), &model);
             model = optim.step(lr, model, grads);
             state.steps_done += 1;
@@ -301,12 +336,23 @@ pub fn train(
             bar.set_message(format!(
                 "epoch {}/{}  loss {l:.4} (cls {lc:.4} loc {ll:.4} dir {ld:.4})  {:.2} frames/s",
                 epoch + 1,
-                cfg.train.epochs,
+                state.planned_epochs,
                 (state.steps_done - steps_per_epoch * epoch) as f64 * bs as f64 / el
             ));
             bar.inc(1);
         }
         let seconds = t0.elapsed().as_secs_f64();
+        if cfg.train.fit_time_limit && cfg.train.time_limit_s > 0.0 {
+            // Recomputed every epoch from the mean so far, so a slow first epoch does not cut the plan for good.
+            state.planned_epochs = plan_epochs(
+                cfg.train.epochs,
+                epoch + 1,
+                started.elapsed().as_secs_f64(),
+                epochs_this_call + 1,
+                cfg.train.time_limit_s,
+            );
+            bar.set_length((steps_per_epoch * state.planned_epochs) as u64);
+        }
         let n = steps_per_epoch.max(1) as f64;
         let mut m = EpochMetrics {
             epoch: epoch + 1,
@@ -317,9 +363,10 @@ pub fn train(
             lr,
             frames_per_s: train.len() as f64 / seconds.max(1e-9),
             seconds,
+            planned_epochs: state.planned_epochs,
             val: Default::default(),
         };
-        let last = epoch + 1 == cfg.train.epochs;
+        let last = epoch + 1 == state.planned_epochs;
         let time_up = cfg.train.time_limit_s > 0.0 && started.elapsed().as_secs_f64() >= cfg.train.time_limit_s;
         let due = cfg.train.val_every > 0 && (epoch + 1).is_multiple_of(cfg.train.val_every);
         if !val.is_empty() && (due || last || time_up) {
@@ -357,7 +404,7 @@ pub fn train(
     bar.finish_and_clear();
     let final_model = model.valid();
     final_model.save(&run_dir.join("model.bpk"))?;
-    Ok(TrainReport { history: state.history, resumed_from, model: final_model })
+    Ok(TrainReport { history: state.history, resumed_from, planned_epochs: state.planned_epochs, model: final_model })
 }
 
 /// Loads the trained model of a run directory (its `config.toml` and `model.bpk`, or the last checkpoint when the
@@ -383,6 +430,21 @@ pub fn load_run(run_dir: &Path, device: &Device) -> Result<(Config, PointPillars
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn time_limited_plans_fit_the_epochs_left() {
+        // 3 epochs in 300 s of a 1000 s limit: 7 more of 100 s fit -> 10 of 20.
+        assert_eq!(plan_epochs(20, 3, 300.0, 3, 1000.0), 10);
+        // 7 more fit, but only 4 are configured.
+        assert_eq!(plan_epochs(7, 3, 300.0, 3, 1000.0), 7);
+        // 699 s left at 100 s per epoch: 6 whole epochs.
+        assert_eq!(plan_epochs(20, 3, 301.0, 3, 1000.0), 9);
+        // Out of time, or timed nothing yet: stop at what is done.
+        assert_eq!(plan_epochs(20, 3, 1200.0, 3, 1000.0), 3);
+        assert_eq!(plan_epochs(20, 3, 0.0, 0, 1000.0), 20);
+        // A resumed call times only its own epochs: 1 epoch of 50 s in this call, 950 s left -> 19 more.
+        assert_eq!(plan_epochs(40, 10, 50.0, 1, 1000.0), 29);
+    }
 
     #[test]
     fn one_cycle_shape() {

@@ -9,6 +9,7 @@ use std::path::Path;
 use std::time::{Duration, Instant};
 
 use vfield_detect::Config;
+use vfield_detect::data::LabelledFrame;
 use vfield_detect::train::{RunState, TrainOptions, train};
 
 fn config() -> Config {
@@ -78,4 +79,34 @@ fn kill_9_then_resume() {
     let mut other = config();
     other.train.seed = 99;
     assert!(train(&other, &samples(), &[], killed.path(), &TrainOptions::flex()).is_err());
+}
+
+#[test]
+fn a_time_limit_shortens_the_schedule_instead_of_cutting_it() {
+    // A limit that the first epoch alone exceeds: no further epoch fits, so the plan shrinks to the one done,
+    // that epoch counts as the last (validated), and the state records the shortened plan.
+    let mut cfg = config();
+    cfg.train.time_limit_s = 1e-6;
+    let val: Vec<LabelledFrame> = samples()
+        .into_iter()
+        .take(1)
+        .map(|sample| LabelledFrame { sample, objects: Vec::new(), calib: None, image_size: None })
+        .collect();
+    let dir = tempfile::tempdir().unwrap();
+    let r = train(&cfg, &samples(), &val, dir.path(), &TrainOptions::flex()).unwrap();
+    assert_eq!((r.history.len(), r.planned_epochs), (1, 1));
+    assert_eq!(r.history[0].planned_epochs, 1);
+    assert!(!r.history[0].val.is_empty(), "the last epoch of the plan is validated");
+    let state: RunState =
+        serde_json::from_str(&std::fs::read_to_string(dir.path().join("state.json")).unwrap()).unwrap();
+    assert_eq!((state.epochs_done, state.planned_epochs), (1, 1));
+    // Calling again continues the shortened plan: it is complete, nothing more is trained.
+    let again = train(&cfg, &samples(), &val, dir.path(), &TrainOptions::flex()).unwrap();
+    assert_eq!((again.resumed_from, again.history.len()), (1, 1));
+
+    // Without fitting, the same limit stops after the first epoch with the full plan left unfinished.
+    cfg.train.fit_time_limit = false;
+    let dir = tempfile::tempdir().unwrap();
+    let r = train(&cfg, &samples(), &val, dir.path(), &TrainOptions::flex()).unwrap();
+    assert_eq!((r.history.len(), r.planned_epochs), (1, 6));
 }

@@ -11,6 +11,8 @@
 //! - [`kitti`]: the driver ([`evaluate`], [`PreparedFrames`]) and its result ([`Evaluation`], [`ApRow`]).
 //! - [`counts`]: TP / FP / FN at several IoU thresholds.
 //! - [`asr`]: attack success rate on clean vs deformed predictions.
+//! - [`diagnose`]: where the 3D AP goes: box errors of matched detections, parameter by parameter, and oracle
+//!   APs with one parameter group replaced by the ground truth's.
 //! - [`breakdown`]: group labels (CrashD normal/rare x clean/crash, the 24 fine classes) and per-group AP.
 //! - [`dataset`]: KITTI-format label / prediction directories -> frames.
 //! - [`report`]: Markdown tables, the JSON schema, per-frame TP / FP / FN lists.
@@ -33,6 +35,7 @@ pub mod config;
 pub mod counts;
 pub mod dataset;
 pub mod devkit;
+pub mod diagnose;
 pub mod error;
 pub mod kitti;
 pub mod object;

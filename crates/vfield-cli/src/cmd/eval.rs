@@ -11,6 +11,7 @@ use vfield_eval::breakdown::evaluate_groups;
 use vfield_eval::config::parse_iou_overrides;
 use vfield_eval::counts::{TABLE12_IOUS, tp_fp_fn};
 use vfield_eval::dataset::{TwoD, load_kitti_dirs};
+use vfield_eval::diagnose::{MatchSpec, diagnose, markdown};
 use vfield_eval::{ClassSpec, Difficulty, EvalConfig, Metric, PreparedFrames, report};
 
 /// Arguments of `vfield eval`.
@@ -70,6 +71,11 @@ pub struct Args {
     /// Score threshold of the ASR ("found" needs a score above it).
     #[arg(long, default_value_t = 0.1)]
     pub asr_score: f64,
+    /// Report where the 3D AP goes, per class: the box errors of matched detections (score >= 0.3, BEV centres
+    /// within 1 m), parameter by parameter, and the BEV / 3D AP with each parameter group of the matched
+    /// detections replaced by the ground truth's (moderate with 2D boxes, "all" without).
+    #[arg(long)]
+    pub box_errors: bool,
     /// Print only the timing and the output paths, not the tables.
     #[arg(long)]
     pub quiet: bool,
@@ -213,6 +219,15 @@ pub fn run(a: &Args) -> Result<()> {
             let json = serde_json::to_string_pretty(&groups).context("serialising groups")?;
             report::write_text(path, &json)?;
             eprintln!("per-group JSON: {}", path.display());
+        }
+    }
+
+    if a.box_errors {
+        for c in &cfg.classes {
+            let spec = MatchSpec::new(&c.name);
+            let d = diagnose(&loaded.frames, c, count_difficulty, &spec)
+                .with_context(|| format!("box errors of {}", c.name))?;
+            md.push_str(&markdown(&d, &spec));
         }
     }
 

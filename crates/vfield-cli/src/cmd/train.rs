@@ -70,6 +70,12 @@ pub fn run(a: &Args) -> Result<()> {
     if report.resumed_from > 0 {
         eprintln!("resumed after epoch {}", report.resumed_from);
     }
+    if report.planned_epochs < cfg.train.epochs {
+        eprintln!(
+            "the schedule was shortened to {} of {} epochs to fit the time limit of {} s (train.fit_time_limit)",
+            report.planned_epochs, cfg.train.epochs, cfg.train.time_limit_s
+        );
+    }
     for m in &report.history {
         let ap = m.val.get("Car/3d/moderate/R40").or_else(|| m.val.get("Car/3d/all/R40"));
         println!(
