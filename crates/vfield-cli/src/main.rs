@@ -9,6 +9,23 @@ use clap::{Parser, Subcommand};
 #[global_allocator]
 static GLOBAL: mimalloc::MiMalloc = mimalloc::MiMalloc;
 
+/// mimalloc's `mi_option_purge_delay` (15 in its v2 and v3 headers; libmimalloc-sys has no constant for it).
+const MI_OPTION_PURGE_DELAY: libmimalloc_sys::mi_option_t = 15;
+
+/// Tells mimalloc never to purge freed memory (hand its pages back to the OS), unless the user set
+/// `MIMALLOC_PURGE_DELAY` themselves. With the default delay (1 s in mimalloc v3) training still frees and
+/// re-faults large tensors, and the kernel's page zeroing took 8 % of an epoch; without purging an epoch of the
+/// learning check is about 14 % shorter at the same peak memory (docs/BENCHMARKS.md).
+#[allow(unsafe_code)]
+fn keep_freed_memory() {
+    if std::env::var_os("MIMALLOC_PURGE_DELAY").is_some() {
+        return;
+    }
+    // SAFETY: mi_option_set only stores the value; it is not thread safe, and this runs first in main, before
+    // any other thread exists.
+    unsafe { libmimalloc_sys::mi_option_set(MI_OPTION_PURGE_DELAY, -1) }
+}
+
 mod cmd;
 
 #[derive(Debug, Parser)]
@@ -35,6 +52,7 @@ enum Command {
 }
 
 fn main() -> Result<()> {
+    keep_freed_memory();
     let cli = Cli::parse();
     match cli.command {
         Command::Inspect(a) => cmd::inspect::run(&a),
@@ -43,5 +61,23 @@ fn main() -> Result<()> {
         Command::Sim(a) => cmd::sim::run(&a),
         Command::Train(a) => cmd::train::run(&a),
         Command::Predict(a) => cmd::predict::run(&a),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    /// The option number is mimalloc's purge delay: it reads v3's default of 1000 ms, and -1 after the call.
+    #[test]
+    #[allow(unsafe_code)]
+    fn freed_memory_is_kept() {
+        if std::env::var_os("MIMALLOC_PURGE_DELAY").is_some() {
+            println!("skipped: MIMALLOC_PURGE_DELAY is set, so vfield leaves the option to the user");
+            return;
+        }
+        // SAFETY: reads and stores one option value; nothing else in this test binary touches mimalloc's options.
+        let get = || unsafe { libmimalloc_sys::mi_option_get(super::MI_OPTION_PURGE_DELAY) };
+        assert_eq!(get(), 1000, "not mimalloc's purge delay (whose default is 1000 ms in mimalloc v3)");
+        super::keep_freed_memory();
+        assert_eq!(get(), -1);
     }
 }

@@ -9,6 +9,16 @@ use burn::optim::GradientsParams;
 #[global_allocator]
 static GLOBAL: mimalloc::MiMalloc = mimalloc::MiMalloc;
 
+/// As `vfield` does at startup (`keep_freed_memory` in crates/vfield-cli/src/main.rs): mimalloc never purges freed
+/// memory (option 15, `mi_option_purge_delay`, set to -1) unless `MIMALLOC_PURGE_DELAY` is set.
+#[allow(unsafe_code)]
+fn keep_freed_memory() {
+    if std::env::var_os("MIMALLOC_PURGE_DELAY").is_none() {
+        // SAFETY: stores an option value; runs before the benchmark creates a device or any thread.
+        unsafe { libmimalloc_sys::mi_option_set(15, -1) }
+    }
+}
+
 use burn::prelude::*;
 use criterion::{Criterion, criterion_group, criterion_main};
 use vfield_detect::augment::Sample;
@@ -44,6 +54,7 @@ fn frame(cfg: &Config, seed: u64) -> Sample {
 }
 
 fn bench(c: &mut Criterion) {
+    keep_freed_memory();
     let profiles = std::env::var("VFIELD_BENCH_PROFILES").unwrap_or_else(|_| "tiny,small,kitti".into());
     let backends = std::env::var("VFIELD_BENCH_BACKENDS").unwrap_or_else(|_| "flex".into());
     let mut group = c.benchmark_group("train_step");
