@@ -143,19 +143,17 @@ fn sorted(mut v: Vec<f64>) -> Vec<f64> {
 /// Signed errors of one pair, in the order of [`PARAMETERS`] (the heading flip is 1 or 0).
 fn pair_errors(g: &Box3, d: &Box3) -> [f64; 9] {
     let (dx, dy) = (d.center.x - g.center.x, d.center.y - g.center.y);
-    let r = g.center.x.hypot(g.center.y);
+    let r = g.bev_distance();
     let (ux, uy) = if r > 1e-9 { (g.center.x / r, g.center.y / r) } else { (0.0, 1.0) };
     let along = dx * ux + dy * uy;
     let across = -dx * uy + dy * ux;
-    let (gb, gt) = (g.center.z - 0.5 * g.size.z, g.center.z + 0.5 * g.size.z);
-    let (db, dt) = (d.center.z - 0.5 * d.size.z, d.center.z + 0.5 * d.size.z);
     let dyaw = wrap_angle(d.yaw - g.yaw);
     let mod_pi = wrap_angle(2.0 * dyaw) / 2.0;
     [
         across,
         along,
-        db - gb,
-        dt - gt,
+        d.bottom_z() - g.bottom_z(),
+        d.top_z() - g.top_z(),
         d.size.x - g.size.x,
         d.size.y - g.size.y,
         d.size.z - g.size.z,
@@ -165,9 +163,7 @@ fn pair_errors(g: &Box3, d: &Box3) -> [f64; 9] {
 }
 
 fn vertical_iou(g: &Box3, d: &Box3) -> f64 {
-    let (gb, gt) = (g.center.z - 0.5 * g.size.z, g.center.z + 0.5 * g.size.z);
-    let (db, dt) = (d.center.z - 0.5 * d.size.z, d.center.z + 0.5 * d.size.z);
-    let inter = (gt.min(dt) - gb.max(db)).max(0.0);
+    let inter = (g.top_z().min(d.top_z()) - g.bottom_z().max(d.bottom_z())).max(0.0);
     let union = g.size.z + d.size.z - inter;
     if union > 0.0 { inter / union } else { 0.0 }
 }
