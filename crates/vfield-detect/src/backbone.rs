@@ -28,7 +28,7 @@ impl ConvBnRelu {
     }
 
     fn forward(&self, x: Tensor<4>) -> Tensor<4> {
-        relu(self.norm.forward(self.conv.forward(x)))
+        relu(self.norm.forward(crate::conv::conv2d(&self.conv, x)))
     }
 }
 

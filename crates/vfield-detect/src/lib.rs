@@ -32,6 +32,7 @@ pub mod augment;
 pub mod backbone;
 pub mod coder;
 pub mod config;
+pub mod conv;
 pub mod data;
 pub mod detector;
 pub mod evaluate;

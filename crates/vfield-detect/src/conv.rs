@@ -1,0 +1,372 @@
+//! The backbone's square convolutions (k x k, stride s, padding p, no bias, one group) on burn-flex as one
+//! im2col and one matrix product per pass, with a hand-written backward pass.
+//!
+//! burn 0.22 runs a convolution's backward pass through generic fallbacks: the input gradient as a transposed
+//! convolution, and the weight gradient as a convolution of the input (batch and channels swapped) with the
+//! output gradient as its kernel, that is one thin matrix product per input channel over a 9x larger column
+//! matrix. Its forward im2col is an element-by-element loop. Here each pass is one column matrix built with
+//! row copies, in parallel, and the matrix products are burn-flex's (gemm, all threads):
+//!
+//! - forward: `cols = im2col(x)` `[B, C k k, Ho Wo]`, `y = W cols` with `W` as `[C_out, C k k]`;
+//! - weight gradient: `dW = sum_b dy_b cols_b^T` (the columns are built again, not kept: for the full KITTI
+//!   canvas they are 250 MB per convolution);
+//! - input gradient: `dx = col2im(W^T dy)`, each input channel summed by one thread, so no two threads write
+//!   the same value.
+//!
+//! [`conv2d`] takes this path when the tensors live on burn-flex (with or without autodiff) and the module's
+//! own `Conv2d::forward` otherwise (burn-wgpu, burn's `cpu`). The unit tests check values and both gradients
+//! against `Conv2d` with burn's autodiff.
+
+use burn::backend::autodiff::checkpoint::base::Checkpointer;
+use burn::backend::autodiff::checkpoint::strategy::CheckpointStrategy;
+use burn::backend::autodiff::grads::Gradients;
+use burn::backend::autodiff::ops::{Backward, Ops, OpsKind};
+use burn::backend::flex::FlexTensor;
+use burn::backend::ops::FloatTensorOps;
+use burn::backend::tensor::FloatTensor;
+use burn::backend::{Autodiff, Backend, Dispatch, DispatchDevice, Flex, TensorMetadata, backend_extension};
+use burn::nn::PaddingConfig2d;
+use burn::nn::conv::Conv2d;
+use burn::prelude::*;
+use burn::tensor::{DType, Shape, TensorData};
+use rayon::prelude::*;
+
+/// A square convolution without bias as a backend operation: burn-flex only.
+#[backend_extension(Flex, Autodiff)]
+pub trait DenseConv: Backend {
+    /// `x` `[B, C, H, W]`, `weight` `[C_out, C, k, k]` -> `[B, C_out, Ho, Wo]`.
+    fn dense_conv2d(
+        x: FloatTensor<Self>,
+        weight: FloatTensor<Self>,
+        stride: usize,
+        padding: usize,
+    ) -> FloatTensor<Self>;
+}
+
+/// The sizes of one convolution.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+struct Geom {
+    b: usize,
+    cin: usize,
+    h: usize,
+    w: usize,
+    cout: usize,
+    k: usize,
+    s: usize,
+    p: usize,
+    ho: usize,
+    wo: usize,
+}
+
+impl Geom {
+    fn new(x: &Shape, weight: &Shape, s: usize, p: usize) -> Self {
+        let [b, cin, h, w] = [x[0], x[1], x[2], x[3]];
+        let [cout, _, k, _] = [weight[0], weight[1], weight[2], weight[3]];
+        let ho = (h + 2 * p - k) / s + 1;
+        let wo = (w + 2 * p - k) / s + 1;
+        Self { b, cin, h, w, cout, k, s, p, ho, wo }
+    }
+
+    /// Rows of the column matrix: `C k k`.
+    fn rows(&self) -> usize {
+        self.cin * self.k * self.k
+    }
+
+    /// Columns of the column matrix: `Ho Wo`.
+    fn cols(&self) -> usize {
+        self.ho * self.wo
+    }
+
+    /// The output positions `o` whose input position `o s + kk - p` lies in `[0, n)`: `[lo, hi)` within
+    /// `[0, n_out)`.
+    fn valid(kk: usize, s: usize, p: usize, n: usize, n_out: usize) -> (usize, usize) {
+        // o s + kk >= p  and  o s + kk < n + p
+        let lo = p.saturating_sub(kk).div_ceil(s);
+        let hi = if n + p > kk { (n + p - kk).div_ceil(s) } else { 0 };
+        (lo.min(n_out), hi.min(n_out).max(lo.min(n_out)))
+    }
+}
+
+fn f32_tensor(values: Vec<f32>, shape: impl Into<Shape>) -> FlexTensor {
+    FlexTensor::from_data(TensorData::new(values, shape.into()))
+}
+
+/// `x` `[B, C, H, W]` (contiguous) -> columns `[B, C k k, Ho Wo]`.
+fn im2col(x: &[f32], g: Geom) -> Vec<f32> {
+    let (k, n) = (g.k, g.cols());
+    let mut cols = vec![0.0f32; g.b * g.rows() * n];
+    cols.par_chunks_mut(n).enumerate().for_each(|(r, row)| {
+        let (bc, kh, kw) = (r / (k * k), (r / k) % k, r % k);
+        let plane = &x[bc * g.h * g.w..(bc + 1) * g.h * g.w];
+        let (oh0, oh1) = Geom::valid(kh, g.s, g.p, g.h, g.ho);
+        let (ow0, ow1) = Geom::valid(kw, g.s, g.p, g.w, g.wo);
+        for oh in oh0..oh1 {
+            let src = &plane[(oh * g.s + kh - g.p) * g.w..][..g.w];
+            let dst = &mut row[oh * g.wo..(oh + 1) * g.wo];
+            if g.s == 1 {
+                let iw0 = ow0 + kw - g.p;
+                dst[ow0..ow1].copy_from_slice(&src[iw0..iw0 + (ow1 - ow0)]);
+            } else {
+                for (ow, d) in dst.iter_mut().enumerate().take(ow1).skip(ow0) {
+                    *d = src[ow * g.s + kw - g.p];
+                }
+            }
+        }
+    });
+    cols
+}
+
+/// Columns `[B, C k k, Ho Wo]` -> `x` `[B, C, H, W]`, summing the columns that share an input value.
+fn col2im(cols: &[f32], g: Geom) -> Vec<f32> {
+    let (k, n) = (g.k, g.cols());
+    let mut x = vec![0.0f32; g.b * g.cin * g.h * g.w];
+    x.par_chunks_mut(g.h * g.w).enumerate().for_each(|(bc, plane)| {
+        for kh in 0..k {
+            let (oh0, oh1) = Geom::valid(kh, g.s, g.p, g.h, g.ho);
+            for kw in 0..k {
+                let (ow0, ow1) = Geom::valid(kw, g.s, g.p, g.w, g.wo);
+                let row = &cols[(bc * k * k + kh * k + kw) * n..][..n];
+                for oh in oh0..oh1 {
+                    let dst = &mut plane[(oh * g.s + kh - g.p) * g.w..][..g.w];
+                    let src = &row[oh * g.wo..(oh + 1) * g.wo];
+                    if g.s == 1 {
+                        let iw0 = ow0 + kw - g.p;
+                        for (d, v) in dst[iw0..iw0 + (ow1 - ow0)].iter_mut().zip(&src[ow0..ow1]) {
+                            *d += v;
+                        }
+                    } else {
+                        for (ow, v) in src.iter().enumerate().take(ow1).skip(ow0) {
+                            dst[ow * g.s + kw - g.p] += v;
+                        }
+                    }
+                }
+            }
+        }
+    });
+    x
+}
+
+/// `f` on the values of an f32 tensor in row-major order (copied first where the tensor is a strided view).
+fn with_values<R>(t: &FlexTensor, f: impl FnOnce(&[f32]) -> R) -> R {
+    let t = t.to_contiguous();
+    let start = t.layout().start_offset();
+    f(&t.storage::<f32>()[start..start + t.layout().num_elements()])
+}
+
+fn columns(x: &FlexTensor, g: Geom) -> FlexTensor {
+    f32_tensor(with_values(x, |x| im2col(x, g)), [g.b, g.rows(), g.cols()])
+}
+
+fn forward(x: &FlexTensor, weight: FlexTensor, g: Geom) -> FlexTensor {
+    let w = Flex::float_reshape(weight, Shape::new([1, g.cout, g.rows()]));
+    let y = Flex::float_matmul(w, columns(x, g));
+    Flex::float_reshape(y, Shape::new([g.b, g.cout, g.ho, g.wo]))
+}
+
+fn weight_grad(x: &FlexTensor, dy: FlexTensor, g: Geom) -> FlexTensor {
+    let dy = Flex::float_reshape(dy, Shape::new([g.b, g.cout, g.cols()]));
+    let cols_t = Flex::float_swap_dims(columns(x, g), 1, 2);
+    let per_frame = Flex::float_matmul(dy, cols_t);
+    let dw = Flex::float_sum_dim(per_frame, 0);
+    Flex::float_reshape(dw, Shape::new([g.cout, g.cin, g.k, g.k]))
+}
+
+fn input_grad(weight: FlexTensor, dy: FlexTensor, g: Geom) -> FlexTensor {
+    let dy = Flex::float_reshape(dy, Shape::new([g.b, g.cout, g.cols()]));
+    let w_t = Flex::float_swap_dims(Flex::float_reshape(weight, Shape::new([1, g.cout, g.rows()])), 1, 2);
+    let dcols = Flex::float_matmul(w_t, dy);
+    f32_tensor(with_values(&dcols, |d| col2im(d, g)), [g.b, g.cin, g.h, g.w])
+}
+
+impl DenseConv for Flex {
+    fn dense_conv2d(x: FlexTensor, weight: FlexTensor, stride: usize, padding: usize) -> FlexTensor {
+        let g = Geom::new(&x.shape(), &weight.shape(), stride, padding);
+        forward(&x, weight, g)
+    }
+}
+
+impl<C: CheckpointStrategy> DenseConv for Autodiff<Flex, C> {
+    fn dense_conv2d(
+        x: FloatTensor<Self>,
+        weight: FloatTensor<Self>,
+        stride: usize,
+        padding: usize,
+    ) -> FloatTensor<Self> {
+        #[derive(Debug)]
+        struct DenseConvBackward;
+
+        impl Backward<Flex, 2> for DenseConvBackward {
+            /// The input (contiguous) when the weight needs a gradient, the weight when the input does.
+            type State = (Option<FlexTensor>, Option<FlexTensor>, Geom);
+
+            fn backward(self, ops: Ops<Self::State, 2>, grads: &mut Gradients, _: &mut Checkpointer) {
+                let [node_x, node_w] = ops.parents;
+                let dy = grads.consume::<Flex>(&ops.node);
+                let (x, w, g) = ops.state;
+                if let (Some(node), Some(x)) = (node_w, x) {
+                    grads.register::<Flex>(node.id, weight_grad(&x, dy.clone(), g));
+                }
+                if let (Some(node), Some(w)) = (node_x, w) {
+                    grads.register::<Flex>(node.id, input_grad(w, dy, g));
+                }
+            }
+        }
+
+        let g = Geom::new(&x.primitive().shape(), &weight.primitive().shape(), stride, padding);
+        let (x_tracked, w_tracked) = (x.is_tracked(), weight.is_tracked());
+        match DenseConvBackward.prepare::<C>([x.node(), weight.node()]).compute_bound().stateful() {
+            OpsKind::Tracked(prep) => {
+                // The first convolution's input (the scattered canvas) is a channels-last view: copied once
+                // here, not again in the backward pass.
+                let x = x.primitive().to_contiguous();
+                let w = weight.into_primitive();
+                let out = forward(&x, w.clone(), g);
+                prep.finish((w_tracked.then_some(x), x_tracked.then_some(w), g), out)
+            }
+            OpsKind::UnTracked(prep) => prep.finish(forward(x.primitive(), weight.into_primitive(), g)),
+        }
+    }
+}
+
+/// Whether `device` is burn-flex, with or without autodiff.
+fn on_flex(device: &Device) -> bool {
+    matches!(device.clone().inner().as_dispatch(), DispatchDevice::Flex(_))
+}
+
+/// `conv.forward(x)`, through [`DenseConv`] where it applies: burn-flex, f32, a square kernel, equal strides and
+/// symmetric padding, no bias, one group, no dilation, and a kernel no larger than the padded input.
+#[must_use]
+pub fn conv2d(conv: &Conv2d, x: Tensor<4>) -> Tensor<4> {
+    let [_, _, kh, kw] = conv.weight.dims();
+    let [_, _, h, w] = x.dims();
+    let padding = match &conv.padding {
+        PaddingConfig2d::Explicit(t, l, b, r) if t == l && l == b && b == r => Some(*t),
+        PaddingConfig2d::Valid => Some(0),
+        _ => None,
+    };
+    let fits = |n: usize| padding.is_some_and(|p| n + 2 * p >= kh);
+    let dense = kh == kw
+        && conv.stride[0] == conv.stride[1]
+        && conv.stride[0] >= 1
+        && conv.dilation == [1, 1]
+        && conv.groups == 1
+        && conv.bias.is_none()
+        && fits(h)
+        && fits(w)
+        && x.dtype() == DType::F32
+        && conv.weight.val().dtype() == DType::F32
+        && on_flex(&x.device());
+    match (dense, padding) {
+        (true, Some(p)) => {
+            let out = <Dispatch as DenseConv>::dense_conv2d(
+                x.into_dispatch(),
+                conv.weight.val().into_dispatch(),
+                conv.stride[0],
+                p,
+            );
+            Tensor::from_dispatch(out)
+        }
+        _ => conv.forward(x),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use burn::nn::conv::Conv2dConfig;
+    use burn::tensor::Distribution;
+
+    fn values<const D: usize>(t: Tensor<D>) -> Vec<f32> {
+        t.into_data().try_into_vec().unwrap()
+    }
+
+    fn worst(a: &[f32], b: &[f32]) -> f32 {
+        assert_eq!(a.len(), b.len());
+        let scale = b.iter().fold(1.0f32, |m, v| m.max(v.abs()));
+        a.iter().zip(b).map(|(x, y)| (x - y).abs()).fold(0.0f32, f32::max) / scale
+    }
+
+    /// Values and both gradients against `Conv2d::forward` under burn's own autodiff, for strides 1 and 2,
+    /// paddings 0 and 1, odd and even sizes.
+    #[test]
+    fn dense_convolution_matches_burn_values_and_gradients() {
+        let device = Device::flex().autodiff();
+        device.seed(9);
+        for (k, s, p, h, w) in [(3, 1, 1, 7, 6), (3, 2, 1, 9, 8), (3, 2, 1, 8, 7), (3, 1, 0, 5, 6), (1, 1, 0, 4, 3)] {
+            let conv = Conv2dConfig::new([5, 4], [k, k])
+                .with_stride([s, s])
+                .with_padding(PaddingConfig2d::Explicit(p, p, p, p))
+                .with_bias(false)
+                .init(&device);
+            let x = Tensor::<4>::random([2, 5, h, w], Distribution::Normal(0.0, 1.0), &device).require_grad();
+            // A weighted sum, so every output has its own gradient.
+            let probe = |y: Tensor<4>| {
+                let m = Tensor::<1, Int>::arange(0..y.dims().iter().product::<usize>() as i64, &device);
+                (y.clone() * m.float().reshape(y.dims()).sin()).sum()
+            };
+            let y_ref = conv.forward(x.clone());
+            let y = conv2d(&conv, x.clone());
+            assert_eq!(y.dims(), y_ref.dims());
+            let e = worst(&values(y.clone()), &values(y_ref.clone()));
+            assert!(e < 1e-5, "k {k} s {s} p {p} {h}x{w}: values off by {e}");
+
+            let g_ref = probe(y_ref).backward();
+            let g = probe(y).backward();
+            let dx_ref = values(x.grad(&g_ref).unwrap());
+            let dx = values(x.grad(&g).unwrap());
+            let e = worst(&dx, &dx_ref);
+            assert!(e < 1e-5, "k {k} s {s} p {p} {h}x{w}: input gradient off by {e}");
+            let dw_ref = values(conv.weight.grad(&g_ref).unwrap());
+            let dw = values(conv.weight.grad(&g).unwrap());
+            let e = worst(&dw, &dw_ref);
+            assert!(e < 1e-5, "k {k} s {s} p {p} {h}x{w}: weight gradient off by {e}");
+        }
+    }
+
+    /// Without autodiff (inference) the same values; a frozen weight still gives the input its gradient.
+    #[test]
+    fn dense_convolution_without_autodiff_and_with_a_frozen_weight() {
+        let device = Device::flex();
+        device.seed(4);
+        let conv = Conv2dConfig::new([3, 6], [3, 3])
+            .with_stride([2, 2])
+            .with_padding(PaddingConfig2d::Explicit(1, 1, 1, 1))
+            .with_bias(false)
+            .init(&device);
+        let x = Tensor::<4>::random([1, 3, 10, 11], Distribution::Normal(0.0, 1.0), &device);
+        let e = worst(&values(conv2d(&conv, x.clone())), &values(conv.forward(x)));
+        assert!(e < 1e-5, "inference values off by {e}");
+
+        let ad = Device::flex().autodiff();
+        ad.seed(4);
+        let conv = Conv2dConfig::new([3, 6], [3, 3])
+            .with_padding(PaddingConfig2d::Explicit(1, 1, 1, 1))
+            .with_bias(false)
+            .init(&ad)
+            .no_grad();
+        let x = Tensor::<4>::random([2, 3, 6, 5], Distribution::Normal(0.0, 1.0), &ad).require_grad();
+        let g_ref = conv.forward(x.clone()).powf_scalar(2.0).sum().backward();
+        let g = conv2d(&conv, x.clone()).powf_scalar(2.0).sum().backward();
+        let e = worst(&values(x.grad(&g).unwrap()), &values(x.grad(&g_ref).unwrap()));
+        assert!(e < 1e-5, "input gradient with a frozen weight off by {e}");
+        assert!(conv.weight.grad(&g).is_none(), "a frozen weight gets no gradient");
+    }
+
+    #[test]
+    fn flex_devices_take_the_dense_path() {
+        assert!(on_flex(&Device::flex()));
+        assert!(on_flex(&Device::flex().autodiff()));
+    }
+
+    #[test]
+    fn valid_output_ranges() {
+        // k 3, p 1, s 1 on 5: kk 0 -> o in [1, 5), kk 1 -> [0, 5), kk 2 -> [0, 4).
+        assert_eq!(Geom::valid(0, 1, 1, 5, 5), (1, 5));
+        assert_eq!(Geom::valid(1, 1, 1, 5, 5), (0, 5));
+        assert_eq!(Geom::valid(2, 1, 1, 5, 5), (0, 4));
+        // s 2, p 1 on 8 (out 4): kk 0 -> o s >= 1 -> o >= 1; kk 2 -> o 2 + 1 < 8 -> o <= 3.
+        assert_eq!(Geom::valid(0, 2, 1, 8, 4), (1, 4));
+        assert_eq!(Geom::valid(2, 2, 1, 8, 4), (0, 4));
+        assert_eq!(Geom::valid(2, 2, 1, 7, 4), (0, 3));
+    }
+}
