@@ -15,9 +15,9 @@ tasks:
   demo      the end-to-end run on the embedded default (see README)
   learning-check
             vfield-detect's learning check (about 22 minutes on 2 cores): simulate 600 KITTI-like frames, train
-            the small profile for 32 epochs in at most 20 minutes (fewer epochs when they would not fit: the
-            schedule is shortened, not cut), predict and evaluate Car on the whole val split
-            (docs/BENCHMARKS.md); --out DIR (default target/learning-check), --epochs N (default 32)
+            the small profile for up to 40 epochs in at most 20 minutes (fewer epochs when they would not fit:
+            the schedule is shortened, not cut), predict and evaluate Car on the whole val split
+            (docs/BENCHMARKS.md); --out DIR (default target/learning-check), --epochs N (default 40)
 ";
 
 fn main() -> Result<()> {
@@ -182,7 +182,7 @@ fn out_and_number(task: &str, extra: &[String], out: PathBuf, name: &str, defaul
 fn learning_check(extra: &[String]) -> Result<()> {
     let root = root()?;
     // Fewer epochs: a quick check of the plumbing, not the learning check.
-    let (out, epochs) = out_and_number("learning-check", extra, root.join("target/learning-check"), "epochs", "32")?;
+    let (out, epochs) = out_and_number("learning-check", extra, root.join("target/learning-check"), "epochs", "40")?;
     if epochs.parse::<u32>().map_or(true, |e| e == 0) {
         bail!("--epochs needs a positive number, got `{epochs}`");
     }

@@ -234,18 +234,23 @@ fn on_flex(device: &Device) -> bool {
 }
 
 /// `conv.forward(x)`, through [`DenseConv`] where it applies: burn-flex, f32, a square kernel, equal strides and
-/// symmetric padding, no bias, one group, no dilation, and a kernel no larger than the padded input.
+/// symmetric padding, no bias, one group, no dilation, a kernel no larger than the padded input, no empty
+/// dimension.
 #[must_use]
 pub fn conv2d(conv: &Conv2d, x: Tensor<4>) -> Tensor<4> {
     let [_, _, kh, kw] = conv.weight.dims();
-    let [_, _, h, w] = x.dims();
+    let [b, _, h, w] = x.dims();
     let padding = match &conv.padding {
         PaddingConfig2d::Explicit(t, l, b, r) if t == l && l == b && b == r => Some(*t),
         PaddingConfig2d::Valid => Some(0),
         _ => None,
     };
     let fits = |n: usize| padding.is_some_and(|p| n + 2 * p >= kh);
-    let dense = kh == kw
+    // Empty tensors (rayon's chunks must not be empty) go through the module.
+    let dense = b > 0
+        && h > 0
+        && w > 0
+        && kh == kw
         && conv.stride[0] == conv.stride[1]
         && conv.stride[0] >= 1
         && conv.dilation == [1, 1]
