@@ -34,8 +34,15 @@ fn main() -> Result<()> {
     }
 }
 
+/// The workspace root: the parent of xtask's manifest directory as `cargo run` passes it at run time, else as it was
+/// at build time. With a target directory shared between checkouts (`.ci/run`'s cache), cargo may reuse an xtask
+/// binary built in another checkout, whose build-time path would make it act on that other tree.
 fn root() -> Result<PathBuf> {
-    let manifest = Path::new(env!("CARGO_MANIFEST_DIR"));
+    root_of(std::env::var_os("CARGO_MANIFEST_DIR").map(PathBuf::from))
+}
+
+fn root_of(runtime_manifest: Option<PathBuf>) -> Result<PathBuf> {
+    let manifest = runtime_manifest.unwrap_or_else(|| PathBuf::from(env!("CARGO_MANIFEST_DIR")));
     manifest.parent().map(Path::to_path_buf).context("xtask has no parent directory")
 }
 
@@ -256,4 +263,17 @@ fn demo(extra: &[String]) -> Result<()> {
     vfield("deformation demo", &["demo"])?;
     println!("\ndemo: outputs in {}", out.display());
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_root_follows_the_run_time_manifest_directory() {
+        let elsewhere = root_of(Some(PathBuf::from("/elsewhere/clone/xtask"))).unwrap();
+        assert_eq!(elsewhere, PathBuf::from("/elsewhere/clone"));
+        let built = root_of(None).unwrap();
+        assert_eq!(built, Path::new(env!("CARGO_MANIFEST_DIR")).parent().unwrap());
+    }
 }

@@ -4,9 +4,9 @@
 use burn::nn::conv::{Conv2d, Conv2dConfig, ConvTranspose2d, ConvTranspose2dConfig};
 use burn::nn::{BatchNorm, BatchNormConfig, PaddingConfig2d};
 use burn::prelude::*;
-use burn::tensor::activation::relu;
 
 use crate::config::BackboneConfig;
+use crate::norm::batch_norm_relu;
 
 /// Conv 3x3 (no bias) + BN + ReLU.
 #[derive(Module, Debug)]
@@ -28,7 +28,7 @@ impl ConvBnRelu {
     }
 
     fn forward(&self, x: Tensor<4>) -> Tensor<4> {
-        relu(self.norm.forward(crate::conv::conv2d(&self.conv, x)))
+        batch_norm_relu(&self.norm, crate::conv::conv2d(&self.conv, x))
     }
 }
 
@@ -85,7 +85,7 @@ impl Backbone {
             for c in &b.convs {
                 x = c.forward(x);
             }
-            ups.push(relu(b.up.norm.forward(upsample(&b.up.deconv, x.clone()))));
+            ups.push(batch_norm_relu(&b.up.norm, upsample(&b.up.deconv, x.clone())));
         }
         Tensor::cat(ups, 1)
     }

@@ -87,7 +87,7 @@ impl Geom {
     }
 }
 
-fn f32_tensor(values: Vec<f32>, shape: impl Into<Shape>) -> FlexTensor {
+pub(crate) fn f32_tensor(values: Vec<f32>, shape: impl Into<Shape>) -> FlexTensor {
     FlexTensor::from_data(TensorData::new(values, shape.into()))
 }
 
@@ -147,7 +147,7 @@ fn col2im(cols: &[f32], g: Geom) -> Vec<f32> {
 }
 
 /// `f` on the values of an f32 tensor in row-major order (copied first where the tensor is a strided view).
-fn with_values<R>(t: &FlexTensor, f: impl FnOnce(&[f32]) -> R) -> R {
+pub(crate) fn with_values<R>(t: &FlexTensor, f: impl FnOnce(&[f32]) -> R) -> R {
     let t = t.to_contiguous();
     let start = t.layout().start_offset();
     f(&t.storage::<f32>()[start..start + t.layout().num_elements()])
@@ -229,7 +229,7 @@ impl<C: CheckpointStrategy> DenseConv for Autodiff<Flex, C> {
 }
 
 /// Whether `device` is burn-flex, with or without autodiff.
-fn on_flex(device: &Device) -> bool {
+pub(crate) fn on_flex(device: &Device) -> bool {
     matches!(device.clone().inner().as_dispatch(), DispatchDevice::Flex(_))
 }
 

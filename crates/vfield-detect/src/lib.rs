@@ -13,6 +13,7 @@
 //! | [`pfn`] | the 9 point features and the pillar feature net |
 //! | [`scatter`] | the BEV pseudo-image |
 //! | [`backbone`] | the 2D backbone with upsampling |
+//! | [`conv`], [`norm`] | the backbone's convolutions and batch norm + ReLU as burn-flex operations with their own backward |
 //! | [`head`] | the SSD anchor head |
 //! | [`anchors`] | anchors on the feature map |
 //! | [`coder`] | the box coder shared by targets, loss and decoding |
@@ -39,6 +40,7 @@ pub mod evaluate;
 pub mod head;
 pub mod loss;
 pub mod nms;
+pub mod norm;
 pub mod pfn;
 pub mod pointpillars;
 pub mod predict;
