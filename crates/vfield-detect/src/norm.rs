@@ -187,6 +187,27 @@ fn masked_sums(x: &[f32], dy: &[f32], l: Layout3, a: Affine<'_>) -> (Vec<f32>, V
         .unzip()
 }
 
+/// `dx = channel(c)(x, dy)` element by element, one plane per task (`channel` sets up each plane's constants).
+fn input_grad<G: Fn(f32, f32) -> f32>(
+    x: &[f32],
+    dy: &[f32],
+    l: Layout3,
+    channel: impl Fn(usize) -> G + Sync,
+) -> Vec<f32> {
+    let mut dx = vec![0.0f32; x.len()];
+    dx.par_chunks_mut(l.s)
+        .zip(x.par_chunks(l.s).zip(dy.par_chunks(l.s)))
+        .enumerate()
+        .with_min_len(l.planes_per_task())
+        .for_each(|(plane, (dx, (xp, dp)))| {
+            let g = channel(plane % l.c);
+            for ((out, &v), &d) in dx.iter_mut().zip(xp).zip(dp) {
+                *out = g(v, d);
+            }
+        });
+    dx
+}
+
 /// The statistics and folded affine of one training-mode pass.
 #[derive(Clone, Debug)]
 struct TrainState {
@@ -231,20 +252,14 @@ fn train_backward(x: &FlexTensor, dy: &FlexTensor, st: &TrainState) -> (FlexTens
             let (sum_dz, sum_dz_centred) = masked_sums(xv, dv, l, st.affine());
             // sum dz xhat = sum dz (x - mean) inv_std
             let dgamma: Vec<f32> = sum_dz_centred.iter().zip(&st.inv_std).map(|(d, i)| d * i).collect();
-            let mut dx = vec![0.0f32; xv.len()];
-            dx.par_chunks_mut(l.s)
-                .zip(xv.par_chunks(l.s).zip(dv.par_chunks(l.s)))
-                .enumerate()
-                .with_min_len(l.planes_per_task())
-                .for_each(|(plane, (dx, (xp, dp)))| {
-                    let c = plane % l.c;
-                    let ((m, s, t), i) = (st.affine().of(c), st.inv_std[c]);
-                    let (mean_dz, mean_dzxhat) = (sum_dz[c] / n, dgamma[c] / n);
-                    for ((g, &v), &d) in dx.iter_mut().zip(xp).zip(dp) {
-                        let dz = if (v - m) * s + t > 0.0 { d } else { 0.0 };
-                        *g = s * (dz - mean_dz - (v - m) * i * mean_dzxhat);
-                    }
-                });
+            let dx = input_grad(xv, dv, l, |c| {
+                let ((m, s, t), i) = (st.affine().of(c), st.inv_std[c]);
+                let (mean_dz, mean_dzxhat) = (sum_dz[c] / n, dgamma[c] / n);
+                move |v, d| {
+                    let dz = if (v - m) * s + t > 0.0 { d } else { 0.0 };
+                    s * (dz - mean_dz - (v - m) * i * mean_dzxhat)
+                }
+            });
             (f32_tensor(dx, x.shape()), f32_tensor(dgamma, [l.c]), f32_tensor(sum_dz, [l.c]))
         })
     })
@@ -263,17 +278,10 @@ fn scale_shift_backward(
             let zero = vec![0.0; l.c];
             let a = Affine { center: &zero, scale, offset: shift };
             let (sum_dz, sum_dzx) = masked_sums(xv, dv, l, a);
-            let mut dx = vec![0.0f32; xv.len()];
-            dx.par_chunks_mut(l.s)
-                .zip(xv.par_chunks(l.s).zip(dv.par_chunks(l.s)))
-                .enumerate()
-                .with_min_len(l.planes_per_task())
-                .for_each(|(plane, (dx, (xp, dp)))| {
-                    let (m, s, t) = a.of(plane % l.c);
-                    for ((g, &v), &d) in dx.iter_mut().zip(xp).zip(dp) {
-                        *g = if (v - m) * s + t > 0.0 { d * s } else { 0.0 };
-                    }
-                });
+            let dx = input_grad(xv, dv, l, |c| {
+                let (m, s, t) = a.of(c);
+                move |v, d| if (v - m) * s + t > 0.0 { d * s } else { 0.0 }
+            });
             (f32_tensor(dx, x.shape()), f32_tensor(sum_dzx, [l.c]), f32_tensor(sum_dz, [l.c]))
         })
     })
