@@ -265,6 +265,14 @@ fn train_backward(x: &FlexTensor, dy: &FlexTensor, st: &TrainState) -> (FlexTens
     })
 }
 
+/// `max(0, x scale + shift)` with the scale and shift as read (the state of its backward pass).
+fn scale_shift_forward(x: &FlexTensor, scale: &FlexTensor, shift: &FlexTensor) -> (FlexTensor, Vec<f32>, Vec<f32>) {
+    let l = Layout3::of(x);
+    let (scale, shift) = (with_values(scale, <[f32]>::to_vec), with_values(shift, <[f32]>::to_vec));
+    let y = f32_tensor(with_values(x, |xv| scale_shift_relu_values(xv, l, &scale, &shift)), x.shape());
+    (y, scale, shift)
+}
+
 /// The input, scale and shift gradients of `max(0, x s + t)`.
 fn scale_shift_backward(
     x: &FlexTensor,
@@ -299,9 +307,7 @@ impl BatchNormRelu for Flex {
     }
 
     fn scale_shift_relu(x: FlexTensor, scale: FlexTensor, shift: FlexTensor) -> FlexTensor {
-        let l = Layout3::of(&x);
-        let (scale, shift) = (with_values(&scale, <[f32]>::to_vec), with_values(&shift, <[f32]>::to_vec));
-        f32_tensor(with_values(&x, |xv| scale_shift_relu_values(xv, l, &scale, &shift)), x.shape())
+        scale_shift_forward(&x, &scale, &shift).0
     }
 }
 
@@ -363,15 +369,23 @@ impl<C: CheckpointStrategy> BatchNormRelu for Autodiff<Flex, C> {
         }
 
         let x_in = x.primitive().to_contiguous();
-        let scale_v = with_values(scale.primitive(), <[f32]>::to_vec);
-        let shift_v = with_values(shift.primitive(), <[f32]>::to_vec);
-        let l = Layout3::of(&x_in);
-        let y = f32_tensor(with_values(&x_in, |xv| scale_shift_relu_values(xv, l, &scale_v, &shift_v)), x_in.shape());
+        let (y, scale_v, shift_v) = scale_shift_forward(&x_in, scale.primitive(), shift.primitive());
         match ScaleShiftBackward.prepare::<C>([x.node(), scale.node(), shift.node()]).compute_bound().stateful() {
             OpsKind::Tracked(prep) => prep.finish((x_in, scale_v, shift_v), y),
             OpsKind::UnTracked(prep) => prep.finish(y),
         }
     }
+}
+
+/// Folds one training pass's batch mean and biased variance (`[C]`) into `norm`'s running statistics by burn's
+/// rule, `running = (1 - momentum) running + momentum batch` (as `BatchNorm::forward` does in training mode).
+pub(crate) fn record_batch_statistics(norm: &BatchNorm, mean: Tensor<1>, var: Tensor<1>) {
+    let device = mean.device();
+    let m = norm.momentum;
+    let running_mean = norm.running_mean.value_sync().to_device(&device);
+    let running_var = norm.running_var.value_sync().to_device(&device);
+    norm.running_mean.update(running_mean.mul_scalar(1.0 - m).add(mean.detach().mul_scalar(m)).detach());
+    norm.running_var.update(running_var.mul_scalar(1.0 - m).add(var.detach().mul_scalar(m)).detach());
 }
 
 /// `relu(norm.forward(x))` for `x` `[B, C, ...]`, through [`BatchNormRelu`] where it applies: burn-flex, f32, the
@@ -398,12 +412,7 @@ pub fn batch_norm_relu<const D: usize>(norm: &BatchNorm, x: Tensor<D>) -> Tensor
             norm.beta.val().into_dispatch(),
             norm.epsilon,
         );
-        let (mean, var) = (Tensor::<1>::from_dispatch(mean), Tensor::<1>::from_dispatch(var));
-        let m = norm.momentum;
-        let running_mean = norm.running_mean.value_sync().to_device(&device);
-        let running_var = norm.running_var.value_sync().to_device(&device);
-        norm.running_mean.update(running_mean.mul_scalar(1.0 - m).add(mean.detach().mul_scalar(m)).detach());
-        norm.running_var.update(running_var.mul_scalar(1.0 - m).add(var.detach().mul_scalar(m)).detach());
+        record_batch_statistics(norm, Tensor::from_dispatch(mean), Tensor::from_dispatch(var));
         Tensor::from_dispatch(y)
     } else {
         let mean = norm.running_mean.value().to_device(&device);

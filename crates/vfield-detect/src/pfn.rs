@@ -157,13 +157,7 @@ impl PillarFeatureNet {
             // Padded slots are zero rows: each adds mean^2 to the sum of squared deviations.
             let pad_sq = mean.clone().powi_scalar(2).mul_scalar(slots - n as f64);
             let var = (centred.powi_scalar(2).sum_dim(0) + pad_sq).div_scalar(slots);
-            let m = norm.momentum;
-            let rm = norm.running_mean.value_sync().to_device(&device);
-            let rv = norm.running_var.value_sync().to_device(&device);
-            norm.running_mean
-                .update((rm.mul_scalar(1.0 - m) + mean.clone().detach().reshape([ch]).mul_scalar(m)).detach());
-            norm.running_var
-                .update((rv.mul_scalar(1.0 - m) + var.clone().detach().reshape([ch]).mul_scalar(m)).detach());
+            crate::norm::record_batch_statistics(norm, mean.clone().reshape([ch]), var.clone().reshape([ch]));
             (mean, var)
         } else {
             let rm = norm.running_mean.value().to_device(&device).reshape([1, ch]);
