@@ -4,8 +4,7 @@
 //! the small profile (batch 2) and of the KITTI profile (batch 1).
 #![allow(clippy::unwrap_used)]
 
-#[global_allocator]
-static GLOBAL: mimalloc::MiMalloc = mimalloc::MiMalloc;
+mod common;
 
 use burn::nn::BatchNormConfig;
 use burn::prelude::*;
@@ -15,6 +14,7 @@ use criterion::{Criterion, criterion_group, criterion_main};
 use vfield_detect::norm::batch_norm_relu;
 
 fn bench(c: &mut Criterion) {
+    common::keep_freed_memory();
     let ad = Device::flex().autodiff();
     ad.seed(1);
     let mut group = c.benchmark_group("bn_relu");

@@ -3,23 +3,11 @@
 //! the profiles (default `tiny,small,kitti`; a `.toml` path loads that config), `VFIELD_BENCH_BACKENDS=flex,cpu,wgpu` the backends.
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
+mod common;
+
 use burn::optim::GradientsParams;
-
-// As in the `vfield` binary (see the workspace manifest): big tensors are reused, not page-faulted afresh.
-#[global_allocator]
-static GLOBAL: mimalloc::MiMalloc = mimalloc::MiMalloc;
-
-/// As `vfield` does at startup (`keep_freed_memory` in crates/vfield-cli/src/main.rs): mimalloc never purges freed
-/// memory (option 15, `mi_option_purge_delay`, set to -1) unless `MIMALLOC_PURGE_DELAY` is set.
-#[allow(unsafe_code)]
-fn keep_freed_memory() {
-    if std::env::var_os("MIMALLOC_PURGE_DELAY").is_none() {
-        // SAFETY: stores an option value; runs before the benchmark creates a device or any thread.
-        unsafe { libmimalloc_sys::mi_option_set(15, -1) }
-    }
-}
-
 use burn::prelude::*;
+use common::keep_freed_memory;
 use criterion::{Criterion, criterion_group, criterion_main};
 use vfield_detect::augment::Sample;
 use vfield_detect::targets::GtBox;

@@ -5,13 +5,18 @@
 //! convolution, and the weight gradient as a convolution of the input (batch and channels swapped) with the
 //! output gradient as its kernel, that is one thin matrix product per input channel over a 9x larger column
 //! matrix. Its forward im2col is an element-by-element loop. Here each pass is one column matrix built with
-//! row copies, in parallel, and the matrix products are burn-flex's (gemm, all threads):
+//! row copies, in parallel, and the matrix products are gemm's, the kernels burn-flex uses, written straight
+//! into our buffers ([`crate::gemm`]):
 //!
 //! - forward: `cols = im2col(x)` `[B, C k k, Ho Wo]`, `y = W cols` with `W` as `[C_out, C k k]`;
 //! - weight gradient: `dW = sum_b dy_b cols_b^T` (the columns are built again, not kept: for the full KITTI
 //!   canvas they are 250 MB per convolution);
 //! - input gradient: `dx = col2im(W^T dy)`, each input channel summed by one thread, so no two threads write
 //!   the same value.
+//!
+//! The stride-1 3x3 convolutions with padding 1 (13 of the kitti backbone's 16) go through Winograd F(2x2, 3x3)
+//! instead ([`crate::winograd`]): 16 matrix products with a reduction over `C` rather than one over `9 C`, in all
+//! three passes. [`conv2d_im2col`] keeps im2col for every shape (the benchmarks' and tests' reference).
 //!
 //! [`conv2d`] takes this path when the tensors live on burn-flex (with or without autodiff) and the module's
 //! own `Conv2d::forward` otherwise (burn-wgpu, burn's `cpu`). The unit tests check values and both gradients
@@ -31,21 +36,27 @@ use burn::prelude::*;
 use burn::tensor::{DType, Shape, TensorData};
 use rayon::prelude::*;
 
+use crate::gemm::{Matrices, product};
+use crate::winograd;
+
 /// A square convolution without bias as a backend operation: burn-flex only.
 #[backend_extension(Flex, Autodiff)]
 pub trait DenseConv: Backend {
-    /// `x` `[B, C, H, W]`, `weight` `[C_out, C, k, k]` -> `[B, C_out, Ho, Wo]`.
+    /// `x` `[B, C, H, W]`, `weight` `[C_out, C, k, k]` -> `[B, C_out, Ho, Wo]`; `winograd` allows Winograd
+    /// F(2x2, 3x3) where it applies (k 3, stride 1, padding 1), im2col otherwise.
     fn dense_conv2d(
         x: FloatTensor<Self>,
         weight: FloatTensor<Self>,
         stride: usize,
         padding: usize,
+        winograd: bool,
     ) -> FloatTensor<Self>;
 }
 
 /// The sizes of one convolution.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 struct Geom {
+    winograd: bool,
     b: usize,
     cin: usize,
     h: usize,
@@ -59,12 +70,23 @@ struct Geom {
 }
 
 impl Geom {
-    fn new(x: &Shape, weight: &Shape, s: usize, p: usize) -> Self {
+    fn new(x: &Shape, weight: &Shape, s: usize, p: usize, winograd: bool) -> Self {
         let [b, cin, h, w] = [x[0], x[1], x[2], x[3]];
         let [cout, _, k, _] = [weight[0], weight[1], weight[2], weight[3]];
         let ho = (h + 2 * p - k) / s + 1;
         let wo = (w + 2 * p - k) / s + 1;
-        Self { b, cin, h, w, cout, k, s, p, ho, wo }
+        Self { winograd, b, cin, h, w, cout, k, s, p, ho, wo }
+    }
+
+    /// The sizes for Winograd F(2x2, 3x3), where it is allowed and applies: k 3, stride 1, padding 1.
+    fn winograd(&self) -> Option<winograd::Sizes> {
+        (self.winograd && self.k == 3 && self.s == 1 && self.p == 1).then_some(winograd::Sizes {
+            b: self.b,
+            cin: self.cin,
+            cout: self.cout,
+            h: self.h,
+            w: self.w,
+        })
     }
 
     /// Rows of the column matrix: `C k k`.
@@ -153,34 +175,46 @@ pub(crate) fn with_values<R>(t: &FlexTensor, f: impl FnOnce(&[f32]) -> R) -> R {
     f(&t.storage::<f32>()[start..start + t.layout().num_elements()])
 }
 
-fn columns(x: &FlexTensor, g: Geom) -> FlexTensor {
-    f32_tensor(with_values(x, |x| im2col(x, g)), [g.b, g.rows(), g.cols()])
+fn columns(x: &FlexTensor, g: Geom) -> Vec<f32> {
+    with_values(x, |x| im2col(x, g))
 }
 
 fn forward(x: &FlexTensor, weight: FlexTensor, g: Geom) -> FlexTensor {
-    let w = Flex::float_reshape(weight, Shape::new([1, g.cout, g.rows()]));
-    let y = Flex::float_matmul(w, columns(x, g));
-    Flex::float_reshape(y, Shape::new([g.b, g.cout, g.ho, g.wo]))
+    if let Some(z) = g.winograd() {
+        return winograd::forward(x, &weight, z);
+    }
+    let (rows, n) = (g.rows(), g.cols());
+    let cols = columns(x, g);
+    let y = with_values(&weight, |w| {
+        // One weight matrix for every frame.
+        let w = Matrices { batch: 0, ..Matrices::row_major(w, g.cout, rows) };
+        product(g.b, g.cout, rows, n, w, Matrices::row_major(&cols, rows, n))
+    });
+    f32_tensor(y, [g.b, g.cout, g.ho, g.wo])
 }
 
 fn weight_grad(x: &FlexTensor, dy: FlexTensor, g: Geom) -> FlexTensor {
-    let dy = Flex::float_reshape(dy, Shape::new([g.b, g.cout, g.cols()]));
-    let cols_t = Flex::float_swap_dims(columns(x, g), 1, 2);
-    let per_frame = Flex::float_matmul(dy, cols_t);
-    let dw = Flex::float_sum_dim(per_frame, 0);
+    let (rows, n) = (g.rows(), g.cols());
+    let cols = columns(x, g);
+    let per_frame = with_values(&dy, |dy| {
+        product(g.b, g.cout, n, rows, Matrices::row_major(dy, g.cout, n), Matrices::row_major(&cols, rows, n).t())
+    });
+    let dw = Flex::float_sum_dim(f32_tensor(per_frame, [g.b, g.cout, rows]), 0);
     Flex::float_reshape(dw, Shape::new([g.cout, g.cin, g.k, g.k]))
 }
 
 fn input_grad(weight: FlexTensor, dy: FlexTensor, g: Geom) -> FlexTensor {
-    let dy = Flex::float_reshape(dy, Shape::new([g.b, g.cout, g.cols()]));
-    let w_t = Flex::float_swap_dims(Flex::float_reshape(weight, Shape::new([1, g.cout, g.rows()])), 1, 2);
-    let dcols = Flex::float_matmul(w_t, dy);
-    f32_tensor(with_values(&dcols, |d| col2im(d, g)), [g.b, g.cin, g.h, g.w])
+    let (rows, n) = (g.rows(), g.cols());
+    let dcols = with_values(&weight, |w| {
+        let w_t = Matrices { batch: 0, ..Matrices::row_major(w, g.cout, rows).t() };
+        with_values(&dy, |dy| product(g.b, rows, g.cout, n, w_t, Matrices::row_major(dy, g.cout, n)))
+    });
+    f32_tensor(col2im(&dcols, g), [g.b, g.cin, g.h, g.w])
 }
 
 impl DenseConv for Flex {
-    fn dense_conv2d(x: FlexTensor, weight: FlexTensor, stride: usize, padding: usize) -> FlexTensor {
-        let g = Geom::new(&x.shape(), &weight.shape(), stride, padding);
+    fn dense_conv2d(x: FlexTensor, weight: FlexTensor, stride: usize, padding: usize, winograd: bool) -> FlexTensor {
+        let g = Geom::new(&x.shape(), &weight.shape(), stride, padding, winograd);
         forward(&x, weight, g)
     }
 }
@@ -191,6 +225,7 @@ impl<C: CheckpointStrategy> DenseConv for Autodiff<Flex, C> {
         weight: FloatTensor<Self>,
         stride: usize,
         padding: usize,
+        winograd: bool,
     ) -> FloatTensor<Self> {
         #[derive(Debug)]
         struct DenseConvBackward;
@@ -203,6 +238,17 @@ impl<C: CheckpointStrategy> DenseConv for Autodiff<Flex, C> {
                 let [node_x, node_w] = ops.parents;
                 let dy = grads.consume::<Flex>(&ops.node);
                 let (x, w, g) = ops.state;
+                if let Some(z) = g.winograd() {
+                    // The output gradient in the transformed domain serves both gradients.
+                    let dm = winograd::output_grad_tiles(&dy, z);
+                    if let (Some(node), Some(x)) = (node_w, x) {
+                        grads.register::<Flex>(node.id, winograd::weight_grad(&x, &dm, z));
+                    }
+                    if let (Some(node), Some(w)) = (node_x, w) {
+                        grads.register::<Flex>(node.id, winograd::input_grad(&w, &dm, z));
+                    }
+                    return;
+                }
                 if let (Some(node), Some(x)) = (node_w, x) {
                     grads.register::<Flex>(node.id, weight_grad(&x, dy.clone(), g));
                 }
@@ -212,7 +258,7 @@ impl<C: CheckpointStrategy> DenseConv for Autodiff<Flex, C> {
             }
         }
 
-        let g = Geom::new(&x.primitive().shape(), &weight.primitive().shape(), stride, padding);
+        let g = Geom::new(&x.primitive().shape(), &weight.primitive().shape(), stride, padding, winograd);
         let (x_tracked, w_tracked) = (x.is_tracked(), weight.is_tracked());
         match DenseConvBackward.prepare::<C>([x.node(), weight.node()]).compute_bound().stateful() {
             OpsKind::Tracked(prep) => {
@@ -235,9 +281,21 @@ pub(crate) fn on_flex(device: &Device) -> bool {
 
 /// `conv.forward(x)`, through [`DenseConv`] where it applies: burn-flex, f32, a square kernel, equal strides and
 /// symmetric padding, no bias, one group, no dilation, a kernel no larger than the padded input, no empty
-/// dimension.
+/// dimension. 3x3 kernels with stride 1 and padding 1 run as Winograd F(2x2, 3x3) ([`crate::winograd`]), the
+/// others as im2col.
 #[must_use]
 pub fn conv2d(conv: &Conv2d, x: Tensor<4>) -> Tensor<4> {
+    dense(conv, x, true)
+}
+
+/// [`conv2d`] with im2col for every shape (no Winograd): the reference that the benchmarks and tests compare
+/// the Winograd path with.
+#[must_use]
+pub fn conv2d_im2col(conv: &Conv2d, x: Tensor<4>) -> Tensor<4> {
+    dense(conv, x, false)
+}
+
+fn dense(conv: &Conv2d, x: Tensor<4>, winograd: bool) -> Tensor<4> {
     let [_, _, kh, kw] = conv.weight.dims();
     let [b, _, h, w] = x.dims();
     let padding = match &conv.padding {
@@ -268,6 +326,7 @@ pub fn conv2d(conv: &Conv2d, x: Tensor<4>) -> Tensor<4> {
                 conv.weight.val().into_dispatch(),
                 conv.stride[0],
                 p,
+                winograd,
             );
             Tensor::from_dispatch(out)
         }
@@ -297,7 +356,16 @@ mod tests {
     fn dense_convolution_matches_burn_values_and_gradients() {
         let device = Device::flex().autodiff();
         device.seed(9);
-        for (k, s, p, h, w) in [(3, 1, 1, 7, 6), (3, 2, 1, 9, 8), (3, 2, 1, 8, 7), (3, 1, 0, 5, 6), (1, 1, 0, 4, 3)] {
+        for (k, s, p, h, w) in [
+            (3, 1, 1, 7, 6),
+            (3, 1, 1, 5, 5),
+            (3, 1, 1, 1, 2),
+            (3, 1, 1, 4, 9),
+            (3, 2, 1, 9, 8),
+            (3, 2, 1, 8, 7),
+            (3, 1, 0, 5, 6),
+            (1, 1, 0, 4, 3),
+        ] {
             let conv = Conv2dConfig::new([5, 4], [k, k])
                 .with_stride([s, s])
                 .with_padding(PaddingConfig2d::Explicit(p, p, p, p))
@@ -355,6 +423,30 @@ mod tests {
         let e = worst(&values(x.grad(&g).unwrap()), &values(x.grad(&g_ref).unwrap()));
         assert!(e < 1e-5, "input gradient with a frozen weight off by {e}");
         assert!(conv.weight.grad(&g).is_none(), "a frozen weight gets no gradient");
+    }
+
+    /// Winograd against im2col on backbone-like sizes (more channels than the burn comparison), values and both
+    /// gradients.
+    #[test]
+    fn winograd_matches_im2col() {
+        let device = Device::flex().autodiff();
+        device.seed(21);
+        let conv = Conv2dConfig::new([16, 24], [3, 3])
+            .with_padding(PaddingConfig2d::Explicit(1, 1, 1, 1))
+            .with_bias(false)
+            .init(&device);
+        let x = Tensor::<4>::random([2, 16, 13, 10], Distribution::Normal(0.0, 1.0), &device).require_grad();
+        let dy = Tensor::<4>::random([2, 24, 13, 10], Distribution::Normal(0.0, 1.0), &device);
+        let y_ref = conv2d_im2col(&conv, x.clone());
+        let y = conv2d(&conv, x.clone());
+        let e = worst(&values(y.clone()), &values(y_ref.clone()));
+        assert!(e < 1e-5, "values off by {e}");
+        let g_ref = (y_ref * dy.clone()).sum().backward();
+        let g = (y * dy).sum().backward();
+        let e = worst(&values(x.grad(&g).unwrap()), &values(x.grad(&g_ref).unwrap()));
+        assert!(e < 1e-5, "input gradient off by {e}");
+        let e = worst(&values(conv.weight.grad(&g).unwrap()), &values(conv.weight.grad(&g_ref).unwrap()));
+        assert!(e < 1e-5, "weight gradient off by {e}");
     }
 
     #[test]

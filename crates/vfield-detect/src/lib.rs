@@ -13,7 +13,7 @@
 //! | [`pfn`] | the 9 point features and the pillar feature net |
 //! | [`scatter`] | the BEV pseudo-image |
 //! | [`backbone`] | the 2D backbone with upsampling |
-//! | [`conv`], [`norm`] | the backbone's convolutions and batch norm + ReLU as burn-flex operations with their own backward |
+//! | [`conv`], [`norm`] | the backbone's convolutions (im2col, or Winograd F(2x2, 3x3) for the stride-1 3x3 ones) and batch norm + ReLU as burn-flex operations with their own backward |
 //! | [`head`] | the SSD anchor head |
 //! | [`anchors`] | anchors on the feature map |
 //! | [`coder`] | the box coder shared by targets, loss and decoding |
@@ -37,6 +37,7 @@ pub mod conv;
 pub mod data;
 pub mod detector;
 pub mod evaluate;
+pub(crate) mod gemm;
 pub mod head;
 pub mod loss;
 pub mod nms;
@@ -48,6 +49,7 @@ pub mod scatter;
 pub mod targets;
 pub mod train;
 pub mod voxel;
+pub(crate) mod winograd;
 
 pub use burn::prelude::Device;
 pub use config::Config;
