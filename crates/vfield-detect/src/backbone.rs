@@ -76,6 +76,11 @@ impl Backbone {
         Self { blocks }
     }
 
+    /// The batch norms, block by block: the convolutions' in order, then the upsampling's.
+    pub(crate) fn batch_norms_mut(&mut self) -> impl Iterator<Item = &mut BatchNorm> {
+        self.blocks.iter_mut().flat_map(|b| b.convs.iter_mut().map(|c| &mut c.norm).chain([&mut b.up.norm]))
+    }
+
     /// `[B, C, ny, nx]` -> `[B, sum(upsample_channels), ny / s, nx / s]`.
     #[must_use]
     pub fn forward(&self, x: Tensor<4>) -> Tensor<4> {

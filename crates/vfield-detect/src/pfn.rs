@@ -113,6 +113,11 @@ impl PillarFeatureNet {
         Self { layers }
     }
 
+    /// The batch norms, in layer order.
+    pub(crate) fn batch_norms_mut(&mut self) -> impl Iterator<Item = &mut BatchNorm> {
+        self.layers.iter_mut().map(|l| &mut l.norm)
+    }
+
     /// Output channels.
     #[must_use]
     pub fn out_channels(&self) -> usize {

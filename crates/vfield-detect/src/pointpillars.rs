@@ -1,9 +1,11 @@
 //! PointPillars (Lang et al. 2019) assembled from [`crate::pfn`], [`crate::scatter`], [`crate::backbone`] and
 //! [`crate::head`], with its anchors, coder and losses; implements [`Detector`].
 
+use std::collections::HashSet;
 use std::path::Path;
 use std::sync::Arc;
 
+use burn::module::{ModuleMapper, Param, ParamId, RunningState};
 use burn::prelude::*;
 use vfield_geom::Box3;
 
@@ -19,6 +21,42 @@ use crate::pfn::{CompactPillars, PillarFeatureNet, decorate, decorate_compact};
 use crate::scatter::scatter;
 use crate::targets::{GtBox, Targets, assign};
 use crate::voxel::{EMPTY_SLOT, PillarGrid, Pillars};
+
+/// Hands out [`ParamId`]s 1, 2, ...; as a [`ModuleMapper`], to every parameter in module order except the
+/// running statistics that already have theirs.
+#[derive(Debug)]
+struct SequentialIds {
+    last: u64,
+    running: HashSet<ParamId>,
+}
+
+impl SequentialIds {
+    fn next(&mut self) -> ParamId {
+        self.last += 1;
+        ParamId::from(self.last)
+    }
+
+    fn assign<T: burn::module::ParameterValue>(&mut self, mut param: Param<T>) -> Param<T> {
+        if !self.running.contains(&param.id) {
+            param.id = self.next();
+        }
+        param
+    }
+}
+
+impl ModuleMapper for SequentialIds {
+    fn map_float<const D: usize>(&mut self, param: Param<Tensor<D>>) -> Param<Tensor<D>> {
+        self.assign(param)
+    }
+
+    fn map_int<const D: usize>(&mut self, param: Param<Tensor<D, Int>>) -> Param<Tensor<D, Int>> {
+        self.assign(param)
+    }
+
+    fn map_bool<const D: usize>(&mut self, param: Param<Tensor<D, Bool>>) -> Param<Tensor<D, Bool>> {
+        self.assign(param)
+    }
+}
 
 /// Everything about the model that is not a weight.
 #[derive(Debug, Clone)]
@@ -90,7 +128,24 @@ impl PointPillars {
             },
             post: crate::config::PostConfig::default(),
         };
-        Ok(Self { pfn, backbone, head, meta: Arc::new(meta) })
+        Ok(Self { pfn, backbone, head, meta: Arc::new(meta) }.with_sequential_ids())
+    }
+
+    /// Every parameter and running statistic with a sequential [`ParamId`] (1, 2, ...: the batch norms' running
+    /// statistics, then the parameters in module order). burn draws each id from the OS's entropy, and the ids
+    /// are saved with the weights and key the optimiser state, so two runs with the same seed wrote different
+    /// bytes. Loading a file restores the ids it holds.
+    fn with_sequential_ids(mut self) -> Self {
+        let mut ids = SequentialIds { last: 0, running: HashSet::new() };
+        // A running statistic keeps its own id through a mapper: it gets its id here, and the mapper skips it.
+        for norm in self.pfn.batch_norms_mut().chain(self.backbone.batch_norms_mut()) {
+            for state in [&mut norm.running_mean, &mut norm.running_var] {
+                let id = ids.next();
+                *state = RunningState::with_id(id, state.value());
+                ids.running.insert(id);
+            }
+        }
+        self.map(&mut ids)
     }
 
     /// Configuration, grid, anchors and coder.
@@ -398,5 +453,62 @@ impl Detector for PointPillars {
     fn predict(&self, batch: &PointBatch<'_>) -> Result<Vec<Vec<Detection>>, DetectError> {
         let (out, _) = self.forward_raw(batch, None)?;
         self.decode(&out, &self.meta.post)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use burn::module::ModuleVisitor;
+
+    /// The ids of every parameter and running statistic, in module order.
+    struct Ids(Vec<u64>);
+
+    impl ModuleVisitor for Ids {
+        fn visit_float<const D: usize>(&mut self, param: &Param<Tensor<D>>) {
+            self.0.push(param.id.val());
+        }
+    }
+
+    fn ids(model: &PointPillars) -> Vec<u64> {
+        let mut ids = Ids(Vec::new());
+        model.visit(&mut ids);
+        ids.0
+    }
+
+    /// Same seed, same bytes: the ids of a fresh network are 1, 2, ..., n, each once, whatever the OS's entropy;
+    /// two networks get the same ids, and loading a file restores its ids.
+    #[test]
+    fn parameter_ids_are_sequential_and_survive_a_round_trip() {
+        let cfg = crate::Config::builtin("tiny").unwrap();
+        let device = Device::flex();
+        let model = PointPillars::new(&cfg.model, &device).unwrap();
+        let got = ids(&model);
+        let norms = model.clone().pfn.batch_norms_mut().count() + model.clone().backbone.batch_norms_mut().count();
+        assert!(norms >= 3, "{norms} batch norms");
+        let mut sorted = got.clone();
+        sorted.sort_unstable();
+        assert_eq!(sorted, (1..=got.len() as u64).collect::<Vec<_>>(), "ids 1..n, each once: {got:?}");
+        assert_eq!(ids(&PointPillars::new(&cfg.model, &device).unwrap()), got);
+
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("model.bpk");
+        model.save(&path).unwrap();
+        // A network whose parameter ids were drawn at random (a mapper cannot reach the running statistics')
+        // takes the file's.
+        let random = PointPillars::new(&cfg.model, &device).unwrap().map(&mut RandomIds);
+        let replaced = ids(&random).iter().filter(|&&id| id > got.len() as u64).count();
+        assert_eq!(replaced, got.len() - 2 * norms, "the parameter ids were replaced");
+        assert_eq!(ids(&random.load(&path).unwrap()), got);
+    }
+
+    /// burn's own ids, drawn from the OS's entropy.
+    struct RandomIds;
+
+    impl ModuleMapper for RandomIds {
+        fn map_float<const D: usize>(&mut self, mut param: Param<Tensor<D>>) -> Param<Tensor<D>> {
+            param.id = ParamId::new();
+            param
+        }
     }
 }
