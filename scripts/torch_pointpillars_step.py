@@ -9,8 +9,15 @@ direction cross-entropy on a fixed set of positives. Pillars, points per pillar 
 command line so that they match the Rust benchmark frame (`cargo bench -p vfield-detect --bench train_step` prints
 them).
 
+`--mode field` times one 3D-VField learning step instead (vfield-core's `field_step`): the network frozen
+(inference batch norm, no weight gradients), `--field-points` points of the cars displaced by G fields of R vectors
+through k = 2 weighted neighbours, rotated to the sensor frame and projected on their rays, the loss
+`sum IoU * softplus(logit)` over the positives, back-propagation to the fields only, Adam (lr 0.05) and the L-inf
+projection.
+
 Usage (creates target/py-venv-torch and pip-installs torch there on first run):
     python3 scripts/torch_pointpillars_step.py --profile small --pillars 6000 --threads 2
+    python3 scripts/torch_pointpillars_step.py --profile small --pillars 6000 --threads 2 --mode field
 """
 import argparse
 import os
@@ -63,6 +70,10 @@ def main():
                     help="padded: OpenPCDet's [P, M, 9] PFN; compact: the PFN on the real points only, with the "
                          "padded slots counted in the batch-norm statistics and the pillar maximum (vfield-detect's "
                          "equivalent form, pfn.rs forward_compact)")
+    ap.add_argument("--mode", choices=["train", "field"], default="train",
+                    help="train: the detector's train step; field: one field-learning step against the frozen network")
+    ap.add_argument("--field-points", type=int, default=6000, help="points inside the deformed cars (field mode)")
+    ap.add_argument("--groups", type=int, default=12, help="fields (G) in the step (field mode)")
     args = ap.parse_args()
     ensure_venv()
 
@@ -193,6 +204,42 @@ def main():
         opt.step()
         return float(loss)
 
+    # Field mode: G fields of R = 1656 vectors; each car point reads k = 2 roots of its group's field.
+    R, K = 1656, 2
+    fp = min(args.field_points, n_points)
+    field = (torch.rand(args.groups * R, 3) * 0.02 - 0.01).requires_grad_(True)
+    fopt = torch.optim.Adam([field], lr=0.05)
+    f_idx = torch.randperm(n_points)[:fp]
+    f_nb = torch.randint(0, args.groups * R, (fp, K))
+    f_w = torch.rand(fp, K)
+    f_w = f_w / f_w.sum(1, keepdim=True)
+    f_yaw = torch.rand(fp) * 6.28
+    f_cos, f_sin = torch.cos(f_yaw), torch.sin(f_yaw)
+    f_ray = F.normalize(torch.randn(fp, 3), dim=1)
+    f_iou = torch.rand(args.positives)
+
+    def field_step():
+        a = (f_w[:, :, None] * field[f_nb]).sum(1)
+        m0 = torch.stack([f_cos * a[:, 0] - f_sin * a[:, 1], f_sin * a[:, 0] + f_cos * a[:, 1], a[:, 2]], 1)
+        mv = (m0 * f_ray).sum(1, keepdim=True) * f_ray
+        disp = torch.zeros(n_points + 1, 4).index_put((f_idx, torch.zeros_like(f_idx)), mv[:, 0])
+        disp = disp.index_put((f_idx, torch.ones_like(f_idx)), mv[:, 1])
+        disp = disp.index_put((f_idx, torch.full_like(f_idx, 2)), mv[:, 2])
+        cls, _, _ = net(points + disp, slots, mask, counts, centers, cells)
+        loss = (F.softplus(cls[0, pos, 0]) * f_iou).sum()
+        fopt.zero_grad()
+        loss.backward()
+        fopt.step()
+        with torch.no_grad():
+            field.clamp_(-0.3, 0.3)
+        return float(loss)
+
+    if args.mode == "field":
+        net.eval()
+        for q in net.parameters():
+            q.requires_grad_(False)
+        step = field_step  # noqa: F811
+
     for _ in range(args.warmup):
         step()
     times = []
@@ -202,8 +249,9 @@ def main():
         times.append(time.perf_counter() - t)
     times.sort()
     med = times[len(times) // 2]
+    what = "train step" if args.mode == "train" else f"field step ({args.groups} fields, {fp} deformed points)"
     print(f"torch {torch.__version__} profile {args.profile} ({args.pfn} PFN): canvas {nx}x{ny}, {P} pillars x {m} slots, "
-          f"{anchors} anchors, {args.threads} threads: train step median {med * 1e3:.1f} ms "
+          f"{anchors} anchors, {args.threads} threads: {what} median {med * 1e3:.1f} ms "
           f"(min {times[0] * 1e3:.1f}, max {times[-1] * 1e3:.1f}) over {args.iters}")
 
 

@@ -231,8 +231,8 @@ fn learning_check(extra: &[String]) -> Result<()> {
 }
 
 /// The end-to-end run on the embedded default: simulate a small KITTI-like dataset, inspect it, train the tiny
-/// PointPillars profile on its train split (resumable), predict on val, evaluate with KITTI semantics, and show
-/// the field deformation. Outputs go to `target/demo/` (or `--out DIR`); `--frames N` sizes the dataset.
+/// PointPillars profile on its train split (resumable), predict on val, evaluate with KITTI semantics, learn a small
+/// field bank against the detector, attack the val split with it, and show the field deformation. Outputs go to `target/demo/` (or `--out DIR`); `--frames N` sizes the dataset.
 fn demo(extra: &[String]) -> Result<()> {
     let root = root()?;
     let (out, frames) = out_and_number("demo", extra, root.join("target/demo"), "frames", "40")?;
@@ -260,6 +260,32 @@ fn demo(extra: &[String]) -> Result<()> {
         &["train", "--config", &s(&demo_config), "--data", &s(&data), "--out", &s(&run_dir)],
     )?;
     vf.predict_and_evaluate(&data, &run_dir, &pred, &out.join("metrics.json"), "evaluate (KITTI semantics, Car)")?;
+    // 3D-VField on the tiny detector: a small bank (12 groups x 2 variants, 2 epochs; the paper's 6 variants and a
+    // trained detector are the benchmark's), its contents, and the attack it makes on the val split. The tiny
+    // detector scores low after a few epochs, so the demo counts proposals from 0.02 (the paper: 0.1).
+    let learn_config = out.join("learn_demo.toml");
+    let learn_text = "name = \"demo\"\n[learn]\nvariants = 2\nepochs = 2\nmin_score = 0.02\n";
+    std::fs::write(&learn_config, learn_text).with_context(|| format!("writing {}", learn_config.display()))?;
+    let bank = out.join("bank.safetensors");
+    vfield(
+        "learn a field bank (resumes if interrupted)",
+        &["learn", "--run", &s(&run_dir), "--data", &s(&data), "--out", &s(&bank), "--config", &s(&learn_config)],
+    )?;
+    vfield("inspect the bank", &["bank", "inspect", &s(&bank)])?;
+    vfield(
+        "attack the val split with the bank",
+        &[
+            "attack",
+            "--run",
+            &s(&run_dir),
+            "--bank",
+            &s(&bank),
+            "--data",
+            &s(&data),
+            "--out",
+            &s(&out.join("attacked")),
+        ],
+    )?;
     vfield("deformation demo", &["demo"])?;
     println!("\ndemo: outputs in {}", out.display());
     Ok(())

@@ -1,19 +1,23 @@
 //! KITTI object calibration files (`calib/NNNNNN.txt`: P0-P3, R0_rect, Tr_velo_to_cam, Tr_imu_to_velo).
-//! The parser is the only place that spells the KITTI names; the rest of the code sees `a_from_b` transforms.
+//! Only the keys a frame is used for are required (P2, R0_rect, Tr_velo_to_cam); P0, P1, P3 and Tr_imu_to_velo
+//! are kept when present. The parser is the only place that spells the KITTI names; the rest of the code sees
+//! `a_from_b` transforms.
 
 use std::path::Path;
 
-use nalgebra::{Matrix3, Matrix3x4};
-use vfield_geom::CameraRig;
-
 use crate::IoError;
+use crate::camera::{CameraRig, SingularCalibration};
 use crate::label::{fields_with_columns, parse_f64};
+use nalgebra::{Matrix3, Matrix3x4};
 
-/// The calibration of one KITTI frame. Built only through [`parse_calib`] / [`Calib::new`], which check that the
-/// LiDAR-to-camera transform is invertible, so [`Calib::rig`] cannot fail.
+/// The calibration of one KITTI frame. Built only through [`parse_calib`] / [`Calib::new`] /
+/// [`Calib::from_p2`], which check that the LiDAR-to-camera transform is invertible, so [`Calib::rig`] cannot fail.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Calib {
-    p: [Matrix3x4<f64>; 4],
+    /// `P2`, the only projection this crate uses.
+    p2: Matrix3x4<f64>,
+    /// `P0`, `P1`, `P3` when known (a file may omit them).
+    p013: [Option<Matrix3x4<f64>>; 3],
     rect_from_cam: Matrix3<f64>,
     cam_from_velo: Matrix3x4<f64>,
     velo_from_imu: Option<Matrix3x4<f64>>,
@@ -25,15 +29,41 @@ impl Calib {
     /// the optional `Tr_imu_to_velo` (`velo_from_imu`).
     ///
     /// # Errors
-    /// [`vfield_geom::box3::SingularCalibration`] when `R0_rect * Tr_velo_to_cam` is not invertible.
+    /// [`SingularCalibration`] when `R0_rect * Tr_velo_to_cam` is not invertible.
     pub fn new(
         p: [Matrix3x4<f64>; 4],
         rect_from_cam: Matrix3<f64>,
         cam_from_velo: Matrix3x4<f64>,
         velo_from_imu: Option<Matrix3x4<f64>>,
-    ) -> Result<Self, vfield_geom::box3::SingularCalibration> {
-        let rig = CameraRig::new(&rect_from_cam, &cam_from_velo, &p[2])?;
-        Ok(Self { p, rect_from_cam, cam_from_velo, velo_from_imu, rig })
+    ) -> Result<Self, SingularCalibration> {
+        let [p0, p1, p2, p3] = p;
+        Self::with_projections(p2, [Some(p0), Some(p1), Some(p3)], rect_from_cam, cam_from_velo, velo_from_imu)
+    }
+
+    /// Builds a calibration from the three matrices a frame needs: `P2` (`image_from_rect`), `R0_rect`
+    /// (`rect_from_cam`) and `Tr_velo_to_cam` (`cam_from_velo`), plus the optional `Tr_imu_to_velo`; `P0`, `P1`
+    /// and `P3` are then unknown ([`Calib::p`] gives `None` for them).
+    ///
+    /// # Errors
+    /// [`SingularCalibration`] when `R0_rect * Tr_velo_to_cam` is not invertible.
+    pub fn from_p2(
+        p2: Matrix3x4<f64>,
+        rect_from_cam: Matrix3<f64>,
+        cam_from_velo: Matrix3x4<f64>,
+        velo_from_imu: Option<Matrix3x4<f64>>,
+    ) -> Result<Self, SingularCalibration> {
+        Self::with_projections(p2, [None; 3], rect_from_cam, cam_from_velo, velo_from_imu)
+    }
+
+    fn with_projections(
+        p2: Matrix3x4<f64>,
+        p013: [Option<Matrix3x4<f64>>; 3],
+        rect_from_cam: Matrix3<f64>,
+        cam_from_velo: Matrix3x4<f64>,
+        velo_from_imu: Option<Matrix3x4<f64>>,
+    ) -> Result<Self, SingularCalibration> {
+        let rig = CameraRig::new(&rect_from_cam, &cam_from_velo, &p2)?;
+        Ok(Self { p2, p013, rect_from_cam, cam_from_velo, velo_from_imu, rig })
     }
 
     /// A nominal KITTI calibration: the mean KITTI camera intrinsics (P2 of the 2011-09-26 drives), `R0_rect = I`
@@ -67,16 +97,22 @@ impl Calib {
         self.rig
     }
 
-    /// Projection matrix `P<i>` (i in 0..4; other values give P2).
+    /// Projection matrix `P<i>` (i in 0..4): always `Some` for `P2`; `None` for `P0`, `P1`, `P3` when the file
+    /// did not have them, and for `i > 3`.
     #[must_use]
-    pub fn p(&self, i: usize) -> Matrix3x4<f64> {
-        self.p.get(i).copied().unwrap_or(self.p[2])
+    pub fn p(&self, i: usize) -> Option<Matrix3x4<f64>> {
+        match i {
+            0 | 1 => self.p013[i],
+            2 => Some(self.p2),
+            3 => self.p013[2],
+            _ => None,
+        }
     }
 
     /// `P2`, the left colour camera (`image_from_rect`).
     #[must_use]
     pub fn p2(&self) -> Matrix3x4<f64> {
-        self.p[2]
+        self.p2
     }
 
     /// `R0_rect`.
@@ -97,7 +133,8 @@ impl Calib {
         self.velo_from_imu
     }
 
-    /// The calibration as KITTI text (7 lines), readable by [`parse_calib`].
+    /// The calibration as KITTI text, readable by [`parse_calib`]: `P0`-`P3` (those known), `R0_rect`,
+    /// `Tr_velo_to_cam`, and `Tr_imu_to_velo` when known (7 lines for a complete calibration).
     #[must_use]
     pub fn to_kitti_text(&self) -> String {
         fn row(name: &str, vals: impl Iterator<Item = f64>) -> String {
@@ -106,8 +143,10 @@ impl Calib {
         }
         let m34 = |m: Matrix3x4<f64>| (0..3).flat_map(move |r| (0..4).map(move |c| m[(r, c)]));
         let mut s = String::new();
-        for (i, p) in self.p.iter().enumerate() {
-            s.push_str(&row(&format!("P{i}"), m34(*p)));
+        for i in 0..4 {
+            if let Some(p) = self.p(i) {
+                s.push_str(&row(&format!("P{i}"), m34(p)));
+            }
         }
         let r = self.rect_from_cam;
         s.push_str(&row("R0_rect", (0..3).flat_map(|i| (0..3).map(move |j| r[(i, j)]))));
@@ -128,12 +167,20 @@ fn unreachable_rig() -> Calib {
         velo_from_rect: nalgebra::Matrix4::identity(),
         image_from_rect: id,
     };
-    Calib { p: [id; 4], rect_from_cam: Matrix3::identity(), cam_from_velo: id, velo_from_imu: None, rig }
+    Calib {
+        p2: id,
+        p013: [Some(id); 3],
+        rect_from_cam: Matrix3::identity(),
+        cam_from_velo: id,
+        velo_from_imu: None,
+        rig,
+    }
 }
 
 /// Parses the text of a KITTI calibration file (`KEY: numbers` per line). Also accepts the raw-data spellings
 /// `R_rect`, `Tr_velo_cam`, `Tr_imu_velo`, and the Waymo conversion's `Tr_velo_to_cam_0` (front camera; `P4` and
-/// the other cameras' transforms are ignored). `Tr_imu_to_velo` is optional; the other six keys are required.
+/// the other cameras' transforms are ignored). Required are only the keys a frame is used for: `P2`, `R0_rect` and
+/// `Tr_velo_to_cam`; `P0`, `P1`, `P3` and `Tr_imu_to_velo` are optional (kept when present, checked when present).
 ///
 /// # Errors
 /// [`IoError::MissingKey`], [`IoError::Columns`] (wrong number of values), [`IoError::Number`],
@@ -210,13 +257,11 @@ pub fn parse_calib(text: &str, path: &Path) -> Result<Calib, IoError> {
         }
     }
     let missing = |k: &str| IoError::MissingKey { path: path.to_path_buf(), key: k.to_string() };
-    let mut pm = [Matrix3x4::zeros(); 4];
-    for (i, slot) in p.iter().enumerate() {
-        pm[i] = slot.ok_or_else(|| missing(&format!("P{i}")))?;
-    }
+    let p2 = p[2].ok_or_else(|| missing("P2"))?;
     let r0 = r0.ok_or_else(|| missing("R0_rect"))?;
     let tr = tr.ok_or_else(|| missing("Tr_velo_to_cam"))?;
-    Calib::new(pm, r0, tr, imu).map_err(|_| IoError::SingularCalibration { path: path.to_path_buf() })
+    Calib::with_projections(p2, [p[0], p[1], p[3]], r0, tr, imu)
+        .map_err(|_| IoError::SingularCalibration { path: path.to_path_buf() })
 }
 
 /// Reads and parses a KITTI calibration file.
@@ -273,5 +318,46 @@ mod tests {
         assert!(matches!(parse_calib(&sing, Path::new("c")), Err(IoError::SingularCalibration { .. })));
         let no_imu: String = TEXT.lines().filter(|l| !l.starts_with("Tr_imu")).map(|l| format!("{l}\n")).collect();
         assert!(parse_calib(&no_imu, Path::new("c")).unwrap().velo_from_imu().is_none());
+    }
+
+    #[test]
+    fn only_p2_r0_and_tr_are_required() {
+        let keep = |keys: &[&str]| -> String {
+            TEXT.lines().filter(|l| keys.iter().any(|k| l.starts_with(k))).map(|l| format!("{l}\n")).collect()
+        };
+        let minimal = keep(&["P2:", "R0_rect:", "Tr_velo_to_cam:"]);
+        let c = parse_calib(&minimal, Path::new("c")).unwrap();
+        let full = parse_calib(TEXT, Path::new("c")).unwrap();
+        assert_eq!(c.rig(), full.rig());
+        assert_eq!(c.p2(), full.p2());
+        assert_eq!((c.p(0), c.p(1), c.p(3), c.p(4)), (None, None, None, None));
+        assert_eq!(full.p(3).map(|m| m[(0, 0)]), Some(1.0));
+        // what is written is what was read: a round trip keeps the missing keys missing
+        let text = c.to_kitti_text();
+        assert_eq!(text.lines().count(), 3);
+        assert_eq!(parse_calib(&text, Path::new("c")).unwrap(), c);
+        let from_parts = Calib::from_p2(full.p2(), full.rect_from_cam(), full.cam_from_velo(), None).unwrap();
+        assert_eq!(from_parts, c);
+        // each of the three is still required, by name
+        for (drop, key) in [("P2:", "P2"), ("R0_rect:", "R0_rect"), ("Tr_velo_to_cam:", "Tr_velo_to_cam")] {
+            let text: String = minimal.lines().filter(|l| !l.starts_with(drop)).map(|l| format!("{l}\n")).collect();
+            let e = parse_calib(&text, Path::new("c")).unwrap_err();
+            assert!(matches!(&e, IoError::MissingKey { key: k, .. } if k == key), "{e}");
+        }
+        // an optional key that is present is still checked
+        let bad = TEXT.replace("P1: 1 0 0", "P1: 1 0");
+        assert!(matches!(parse_calib(&bad, Path::new("c")), Err(IoError::Columns { line: 2, .. })));
+    }
+
+    /// Found by the mutation fuzzer (tests/mutation_fuzz.rs): a finite but huge Tr_velo_to_cam whose inverse
+    /// overflows to NaN was accepted, and every LiDAR box of the frame would have been NaN.
+    #[test]
+    fn overflowing_inverse_is_singular() {
+        for tr in ["0 -1 1e301 0 0 0 -1 7e10 1 0 0 -0.27", "1e200 0 0 0 0 1e200 0 0 0 0 1e200 0"] {
+            let text = TEXT.replace("0 -1 0 0 0 0 -1 -0.08 1 0 0 -0.27", tr);
+            assert!(text.contains(tr));
+            let r = parse_calib(&text, Path::new("c"));
+            assert!(matches!(r, Err(IoError::SingularCalibration { .. })), "{tr}: {r:?}");
+        }
     }
 }

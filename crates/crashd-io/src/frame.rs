@@ -3,6 +3,7 @@
 
 use std::path::PathBuf;
 
+use crate::twin::CrashdFrameInfo;
 use crate::{Calib, IoError, Object};
 
 /// One frame: points in the LiDAR frame, objects (with `box3` in the LiDAR frame when known), calibration.
@@ -44,8 +45,8 @@ pub struct FrameMeta {
     pub filtered_points: usize,
     /// Channels past the fourth, when the reader keeps them.
     pub extra: Option<ExtraChannels>,
-    /// CrashD category and twin, for CrashD frames.
-    pub crashd: Option<crate::crashd::CrashdFrameInfo>,
+    /// Category and twin, for frames of a twinned dataset (CrashD); filled in by the CrashD reader.
+    pub crashd: Option<CrashdFrameInfo>,
     /// Non-fatal findings (corner / box mismatch, missing optional file...), each naming the file.
     pub warnings: Vec<String>,
 }

@@ -4,10 +4,10 @@
 use std::path::Path;
 
 use nalgebra::{Matrix3, Matrix3x4, Matrix4, Point3, Vector3};
-use vfield_geom::{Box3, CameraBox, CameraRig};
+use vfield_geom::Box3;
 
-use crate::IoError;
 use crate::pickle::{Value, read_pickle};
+use crate::{CameraBox, CameraRig, IoError};
 
 /// One frame of an info file.
 #[derive(Debug, Clone, PartialEq)]
@@ -373,9 +373,16 @@ pub struct DbInfo {
 /// # Errors
 /// As [`read_infos`].
 pub fn read_dbinfos(path: &Path) -> Result<Vec<DbInfo>, IoError> {
-    let v = read_pickle(path)?;
+    dbinfos_from_value(&read_pickle(path)?, path)
+}
+
+/// Interprets a decoded GT-database info pickle (`path` names it in errors).
+///
+/// # Errors
+/// [`IoError::Structure`] naming the class, entry and key that do not hold what OpenPCDet writes.
+pub fn dbinfos_from_value(v: &Value, path: &Path) -> Result<Vec<DbInfo>, IoError> {
     let cx = Ctx { path };
-    let Value::Dict(classes) = &v else {
+    let Value::Dict(classes) = v else {
         return Err(cx.err("top level", format!("expected a dict, found {}", v.kind())));
     };
     let mut out = Vec::new();

@@ -1,6 +1,7 @@
 //! The KITTI object layout (`training/{velodyne,label_2,calib,image_2,planes}`, `ImageSets/*.txt`) as a
 //! [`FrameSource`]: boxes are converted to the LiDAR frame here, optionally points outside the camera view dropped.
 
+use std::collections::HashMap;
 use std::path::{Path, PathBuf};
 
 use crate::label::{fields_with_columns, parse_f64};
@@ -52,28 +53,56 @@ pub struct KittiDir {
     opts: KittiOptions,
 }
 
-/// Parses an `ImageSets` split file: one frame id per line, blank lines skipped.
+/// Parses a split file (`ImageSets/<split>.txt`, or any list of frame ids): one id per line, surrounding spaces
+/// trimmed, blank lines skipped. Returns each id with its 1-based line, in file order.
 ///
 /// # Errors
-/// [`IoError::Text`] for a line with more than one field.
-pub fn parse_split(text: &str, path: &Path) -> Result<Vec<String>, IoError> {
+/// [`IoError::Text`] for a line with more than one field, or for an id already listed (the error is at the
+/// repeat and names the line of the first).
+pub fn parse_split_lines(text: &str, path: &Path) -> Result<Vec<(usize, String)>, IoError> {
     let mut ids = Vec::new();
+    let mut first_line: HashMap<&str, usize> = HashMap::new();
     for (i, line) in text.lines().enumerate() {
-        let f = fields_with_columns(line);
-        match f.as_slice() {
+        let text_error =
+            |column: usize, msg: String| IoError::Text { path: path.to_path_buf(), line: i + 1, column, msg };
+        match fields_with_columns(line).as_slice() {
             [] => {}
-            [(_, id)] => ids.push((*id).to_string()),
-            [_, (col, _), ..] => {
-                return Err(IoError::Text {
-                    path: path.to_path_buf(),
-                    line: i + 1,
-                    column: *col,
-                    msg: "expected one frame id per line".to_string(),
-                });
+            [(col, id)] => {
+                if let Some(first) = first_line.insert(id, i + 1) {
+                    return Err(text_error(*col, format!("frame id {id:?} repeats line {first}")));
+                }
+                ids.push((i + 1, (*id).to_string()));
             }
+            [_, (col, _), ..] => return Err(text_error(*col, "expected one frame id per line".to_string())),
         }
     }
     Ok(ids)
+}
+
+/// The ids of a split file, as [`parse_split_lines`] reads them.
+///
+/// # Errors
+/// As [`parse_split_lines`].
+pub fn parse_split(text: &str, path: &Path) -> Result<Vec<String>, IoError> {
+    Ok(parse_split_lines(text, path)?.into_iter().map(|(_, id)| id).collect())
+}
+
+/// Reads a split file: its ids with their 1-based lines ([`parse_split_lines`]).
+///
+/// # Errors
+/// [`IoError::Missing`] / [`IoError::Os`] when it cannot be read, [`IoError::Binary`] for invalid UTF-8, else as
+/// [`parse_split_lines`].
+pub fn read_split_lines(path: &Path) -> Result<Vec<(usize, String)>, IoError> {
+    parse_split_lines(&crate::error::read_text(path)?, path)
+}
+
+/// Reads a split file: its ids in file order ([`parse_split_lines`]). The one reader of split files, used by
+/// [`KittiDir`] and by vfield-eval.
+///
+/// # Errors
+/// As [`read_split_lines`].
+pub fn read_split(path: &Path) -> Result<Vec<String>, IoError> {
+    parse_split(&crate::error::read_text(path)?, path)
 }
 
 /// Parses a KITTI `planes/<id>.txt` road plane (`# Plane`, `Width 4`, `Height 1`, then `a b c d`).
@@ -95,14 +124,19 @@ pub fn parse_plane(text: &str, path: &Path) -> Result<[f64; 4], IoError> {
     Err(IoError::structure(path, "no line with the four plane coefficients"))
 }
 
-/// Lists `dir/*.<ext>` file stems, sorted.
-pub(crate) fn list_stems(dir: &Path, ext: &str) -> Result<Vec<String>, IoError> {
+/// The stems of the files `dir/*.<ext>` (frame ids of a `velodyne/`, `label_2/` or predictions folder), sorted;
+/// hidden files (`.name`) and sub-folders are skipped.
+///
+/// # Errors
+/// [`IoError::Missing`] / [`IoError::Os`] when `dir` cannot be listed.
+pub fn list_stems(dir: &Path, ext: &str) -> Result<Vec<String>, IoError> {
     let rd = std::fs::read_dir(dir).map_err(|e| IoError::os(dir, e))?;
     let mut out = Vec::new();
     for entry in rd {
         let entry = entry.map_err(|e| IoError::os(dir, e))?;
         let p = entry.path();
         if p.extension().and_then(|e| e.to_str()) == Some(ext)
+            && p.is_file()
             && let Some(stem) = p.file_stem().and_then(|s| s.to_str())
             && !stem.starts_with('.')
         {
@@ -119,7 +153,7 @@ impl KittiDir {
     ///
     /// # Errors
     /// [`IoError::Missing`] when neither `root/velodyne` nor `root/<subdir>/velodyne` exists or the split file is
-    /// absent; [`IoError::Text`] for a malformed split file.
+    /// absent; [`IoError::Text`] for a malformed split file (see [`read_split`]).
     pub fn open(root: &Path, opts: KittiOptions) -> Result<Self, IoError> {
         let frames_dir = if root.join("velodyne").is_dir() { root.to_path_buf() } else { root.join(&opts.subdir) };
         let velo = frames_dir.join("velodyne");
@@ -135,7 +169,7 @@ impl KittiDir {
                         what: format!("split file for {split:?}"),
                     });
                 };
-                parse_split(&crate::error::read_text(file)?, file)?
+                read_split(file)?
             }
             None => list_stems(&velo, "bin")?,
         };
@@ -221,7 +255,7 @@ impl KittiDir {
 /// rectified depth `>= 0`, `u = (P2 * p)_x / depth` in `[0, width)`, `v` likewise in `[0, height)` (OpenPCDet divides
 /// by the rectified depth, not by the projected third coordinate; the two differ by P2's tiny `t_z`).
 #[must_use]
-pub fn in_camera_fov(rig: &vfield_geom::CameraRig, image_size: (u32, u32), p: &[f32; 4]) -> bool {
+pub fn in_camera_fov(rig: &crate::CameraRig, image_size: (u32, u32), p: &[f32; 4]) -> bool {
     let rect = rig.rect_from_velo_point(&vfield_geom::point::xyz_f64(p));
     if rect.z.is_nan() || rect.z < 0.0 {
         return false;
@@ -285,8 +319,26 @@ mod tests {
     fn split_and_plane() {
         assert_eq!(parse_split("000000\n\n000003\n", Path::new("s")).unwrap(), ["000000", "000003"]);
         assert!(matches!(parse_split("a b\n", Path::new("s")), Err(IoError::Text { line: 1, column: 3, .. })));
+        // trimmed, blank lines skipped, each id with its line
+        let lines = parse_split_lines("  000001 \n\n\t000004\n", Path::new("s")).unwrap();
+        assert_eq!(lines, [(1, "000001".to_string()), (3, "000004".to_string())]);
+        // a repeated id is an error at the repeat that names the first line
+        let e = parse_split("000001\n000002\n\n 000001\n", Path::new("s.txt")).unwrap_err();
+        assert!(matches!(e, IoError::Text { line: 4, column: 2, .. }), "{e:?}");
+        assert_eq!(e.to_string(), "s.txt:4:2: frame id \"000001\" repeats line 1");
         let p = parse_plane("# Plane\nWidth 4\nHeight 1\n-7.0e-03 -9.9e-01 -7.5e-03 1.65\n", Path::new("p")).unwrap();
         assert_eq!(p[3], 1.65);
         assert!(parse_plane("# Plane\n", Path::new("p")).is_err());
+    }
+
+    #[test]
+    fn stems_of_plain_files_only() {
+        let dir = tempfile::tempdir().unwrap();
+        for f in ["000002.txt", "000001.txt", ".hidden.txt", "000003.bin"] {
+            std::fs::write(dir.path().join(f), "").unwrap();
+        }
+        std::fs::create_dir(dir.path().join("folder.txt")).unwrap();
+        assert_eq!(list_stems(dir.path(), "txt").unwrap(), ["000001", "000002"]);
+        assert!(matches!(list_stems(&dir.path().join("absent"), "txt"), Err(IoError::Missing { .. })));
     }
 }

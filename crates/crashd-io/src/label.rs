@@ -5,16 +5,16 @@ use std::fmt::Write as _;
 use std::path::Path;
 
 use nalgebra::{Point3, Vector3};
-use vfield_geom::CameraBox;
 
-use crate::{IoError, Object};
+use crate::{CameraBox, Class, IoError, Object};
 
 /// Parses the text of a label file. `path` is only used in error messages. Empty text is a valid empty frame.
 /// Blank lines are skipped; class names are kept verbatim.
 ///
 /// # Errors
 /// [`IoError::Columns`] for a line with other than 15 or 16 columns, [`IoError::Number`] for a field that is not a
-/// finite number (or, for occlusion, not an integer).
+/// finite number (or, for occlusion, not an integer), and for a negative size (h, w or l) of any class but
+/// `DontCare`, whose 3D fields are KITTI's `-1` placeholders.
 pub fn parse_labels(text: &str, path: &Path) -> Result<Vec<Object>, IoError> {
     let mut out = Vec::new();
     for (i, line) in text.lines().enumerate() {
@@ -90,11 +90,26 @@ pub fn parse_label_line(text: &str, line: usize, path: &Path) -> Result<Object, 
     let alpha = num(3)?;
     let bbox2d = [num(4)?, num(5)?, num(6)?, num(7)?];
     let dims_hwl = Vector3::new(num(8)?, num(9)?, num(10)?);
+    let class_name = f[0].1;
+    if let Some(k) = (0..3).find(|&k| dims_hwl[k] < 0.0)
+        && Class::from_name(class_name) != Class::DontCare
+    {
+        return Err(IoError::Number {
+            path: path.to_path_buf(),
+            line,
+            column: f[8 + k].0,
+            text: f[8 + k].1.to_string(),
+            msg: format!(
+                "expected a non-negative {} (only DontCare has -1 placeholders)",
+                ["height", "width", "length"][k]
+            ),
+        });
+    }
     let location = Point3::new(num(11)?, num(12)?, num(13)?);
     let rotation_y = num(14)?;
     let score = if f.len() == 16 { Some(num(15)?) } else { None };
     Ok(Object {
-        class_name: f[0].1.to_string(),
+        class_name: class_name.to_string(),
         truncation,
         occlusion,
         alpha,
@@ -118,8 +133,8 @@ pub fn read_label_file(path: &Path) -> Result<Vec<Object>, IoError> {
 /// back the same `f64`s; a score, when present, adds the 16th column.
 ///
 /// # Errors
-/// [`IoError::Unwritable`] for a class name with whitespace or empty, or a non-finite number (`path` names the
-/// file being written).
+/// [`IoError::Unwritable`] for a class name with whitespace or empty, a non-finite number, or a negative size of
+/// any class but `DontCare` (`path` names the file being written).
 pub fn format_label_line(o: &Object, path: &Path) -> Result<String, IoError> {
     if o.class_name.is_empty() || o.class_name.chars().any(char::is_whitespace) {
         return Err(IoError::Unwritable {
@@ -128,6 +143,12 @@ pub fn format_label_line(o: &Object, path: &Path) -> Result<String, IoError> {
         });
     }
     let c = &o.camera_box;
+    if c.dims_hwl.iter().any(|v| *v < 0.0) && o.class() != Class::DontCare {
+        return Err(IoError::Unwritable {
+            path: path.to_path_buf(),
+            msg: format!("negative size (h, w, l) {:?} of a {} object", c.dims_hwl.as_slice(), o.class_name),
+        });
+    }
     let mut nums = vec![o.truncation];
     nums.push(o.alpha);
     nums.extend_from_slice(&o.bbox2d);
@@ -221,5 +242,26 @@ mod tests {
         let mut bad = a[0].clone();
         bad.alpha = f64::NAN;
         assert!(format_label_line(&bad, Path::new("x")).is_err());
+    }
+
+    #[test]
+    fn negative_size_is_an_error_except_for_dont_care() {
+        check_err(
+            "Car 0 0 0 1 2 3 4 1.5 -1.6 3.9 1 1 10 0\n",
+            "x.txt:1:23: expected a non-negative width (only DontCare has -1 placeholders): \"-1.6\"",
+        );
+        // a prediction (16 columns) likewise
+        check_err(
+            "Car -1 -1 0 1 2 3 4 1.5 1.6 -0.1 1 1 10 0 0.9\n",
+            "x.txt:1:29: expected a non-negative length (only DontCare has -1 placeholders): \"-0.1\"",
+        );
+        let dc = parse_labels("DontCare -1 -1 -10 1 2 3 4 -1 -1 -1 -1000 -1000 -1000 -10\n", Path::new("x")).unwrap();
+        assert_eq!(dc[0].camera_box.dims_hwl, Vector3::new(-1.0, -1.0, -1.0));
+        // and it cannot be written
+        let mut o = parse_labels("Car 0 0 0 1 2 3 4 1.5 1.6 3.9 1 1 10 0\n", Path::new("x")).unwrap().remove(0);
+        o.camera_box.dims_hwl.x = -1.5;
+        let e = format_label_line(&o, Path::new("out.txt")).unwrap_err();
+        assert!(matches!(e, IoError::Unwritable { .. }) && e.to_string().starts_with("out.txt: "), "{e}");
+        assert!(format_label_line(&dc[0], Path::new("out.txt")).is_ok());
     }
 }

@@ -1,9 +1,10 @@
 //! Layout detection: which of the readers a folder is for (KITTI, CrashD, Waymo in KITTI format), and opening it
 //! with default options behind the [`FrameSource`] seam.
 
-use std::path::Path;
+use std::path::{Path, PathBuf};
 
-use crate::crashd::{CrashdDir, CrashdOptions, is_class_folder};
+use crate::crashd::{CrashdDir, CrashdOptions, class_folders, is_class_folder};
+use crate::inspect::Warning;
 use crate::kitti::{KittiDir, KittiOptions};
 use crate::waymo::{WaymoDir, WaymoOptions};
 use crate::{FrameSource, IoError};
@@ -41,7 +42,8 @@ fn has_waymo_infos(root: &Path) -> bool {
     })
 }
 
-/// Detects the layout of `path`: CrashD when it is a class folder or holds class folders; Waymo-in-KITTI when it
+/// Detects the layout of `path`: CrashD when it is a class folder or holds class folders (directly or one folder
+/// down: [`crate::crashd::class_folders`]); Waymo-in-KITTI when it
 /// has `velodyne/` (directly or under `training/`) and Waymo info pickles, `label_0` / `label_all`, or `image_0`
 /// without `image_2`; KITTI when it has `velodyne/` otherwise.
 ///
@@ -62,9 +64,7 @@ pub fn detect_layout(path: &Path) -> Result<Layout, IoError> {
             || (frames.join("image_0").is_dir() && !frames.join("image_2").is_dir());
         return Ok(if waymo { Layout::WaymoKitti } else { Layout::Kitti });
     }
-    if let Ok(rd) = std::fs::read_dir(path)
-        && rd.filter_map(Result::ok).any(|e| e.path().is_dir() && is_class_folder(&e.path()))
-    {
+    if class_folders(path).is_ok_and(|d| !d.is_empty()) {
         return Ok(Layout::Crashd);
     }
     Err(IoError::structure(
@@ -80,8 +80,10 @@ pub struct Opened {
     pub layout: Layout,
     /// The frames.
     pub source: Box<dyn FrameSource>,
-    /// Non-fatal problems found while opening (unreadable CrashD info pickles...).
+    /// Problems found while opening that do not stop it (unreadable CrashD info pickles...).
     pub problems: Vec<IoError>,
+    /// Non-fatal findings of the open (CrashD: a folder name that is not a class, a folder without its pickle).
+    pub warnings: Vec<Warning>,
     /// For CrashD: per frame, the class folder name (frame ids repeat across folders).
     pub folder_of: Option<Vec<String>>,
 }
@@ -97,28 +99,76 @@ impl std::fmt::Debug for dyn FrameSource {
 /// # Errors
 /// The reader's open error.
 pub fn open_layout(path: &Path, layout: Layout) -> Result<Opened, IoError> {
+    open_layout_split(path, layout, None)
+}
+
+/// [`open_layout`] restricted to `ImageSets/<split>.txt` (a name, or a path to a split file) for the layouts
+/// that have splits (KITTI, Waymo in KITTI format).
+///
+/// # Errors
+/// The reader's open error; [`IoError::Structure`] for a split asked of a CrashD folder, which has none.
+pub fn open_layout_split(path: &Path, layout: Layout, split: Option<&str>) -> Result<Opened, IoError> {
+    let split = split.map(str::to_string);
     Ok(match layout {
         Layout::Kitti => Opened {
             layout,
-            source: Box::new(KittiDir::open(path, KittiOptions::default())?),
+            source: Box::new(KittiDir::open(path, KittiOptions { split, ..KittiOptions::default() })?),
             problems: Vec::new(),
+            warnings: Vec::new(),
             folder_of: None,
         },
         Layout::WaymoKitti => Opened {
             layout,
-            source: Box::new(WaymoDir::open(path, WaymoOptions::default())?),
+            source: Box::new(WaymoDir::open(path, WaymoOptions { split, ..WaymoOptions::default() })?),
             problems: Vec::new(),
+            warnings: Vec::new(),
             folder_of: None,
         },
-        Layout::Crashd => {
-            let mut dir = CrashdDir::open(path, CrashdOptions::default())?;
-            let problems = dir.take_problems();
-            let folder_of = (0..dir.len())
-                .map(|i| dir.frame_key(i).map(|(f, _)| f.category.folder.clone()).unwrap_or_default())
-                .collect();
-            Opened { layout, source: Box::new(dir), problems, folder_of: Some(folder_of) }
+        Layout::Crashd if split.is_some() => {
+            return Err(IoError::structure(
+                path,
+                format!("a CrashD folder has no splits (asked for `{}`); give no split", split.unwrap_or_default()),
+            ));
         }
+        Layout::Crashd => opened_crashd(CrashdDir::open(path, CrashdOptions::default())?),
     })
+}
+
+fn opened_crashd(mut dir: CrashdDir) -> Opened {
+    let problems = dir.take_problems();
+    let warnings = dir.take_warnings();
+    let folder_of =
+        (0..dir.len()).map(|i| dir.frame_key(i).map(|(f, _)| f.category.folder.clone()).unwrap_or_default()).collect();
+    Opened { layout: Layout::Crashd, source: Box::new(dir), problems, warnings, folder_of: Some(folder_of) }
+}
+
+/// Opens one dataset folder ([`open_any`]) or several CrashD roots as one dataset (CrashD's two downloads, each
+/// perhaps under an extra top folder: [`CrashdDir::open_roots`]); what `vfield inspect PATH...` opens.
+///
+/// # Errors
+/// As [`open_any`]; [`IoError::Missing`] for an empty list; [`IoError::Structure`] when several paths are given
+/// and one of them is not CrashD (only CrashD comes in parts).
+pub fn open_roots(paths: &[PathBuf]) -> Result<Opened, IoError> {
+    match paths {
+        [] => Err(IoError::Missing { path: PathBuf::new(), what: "a dataset folder (none given)".to_string() }),
+        [one] => open_any(one),
+        several => {
+            for p in several {
+                let layout = detect_layout(p)?;
+                if layout != Layout::Crashd {
+                    return Err(IoError::structure(
+                        p,
+                        format!(
+                            "is a {} folder: several folders are read together only as CrashD roots (its two \
+                             downloads)",
+                            layout.name()
+                        ),
+                    ));
+                }
+            }
+            Ok(opened_crashd(CrashdDir::open_roots(several, CrashdOptions::default())?))
+        }
+    }
 }
 
 /// [`detect_layout`] then [`open_layout`].
@@ -127,4 +177,12 @@ pub fn open_layout(path: &Path, layout: Layout) -> Result<Opened, IoError> {
 /// As both.
 pub fn open_any(path: &Path) -> Result<Opened, IoError> {
     open_layout(path, detect_layout(path)?)
+}
+
+/// [`detect_layout`] then [`open_layout_split`]: what `vfield train`, `predict`, `learn` and `attack` open.
+///
+/// # Errors
+/// As both.
+pub fn open_split(path: &Path, split: Option<&str>) -> Result<Opened, IoError> {
+    open_layout_split(path, detect_layout(path)?, split)
 }

@@ -2,7 +2,9 @@
 //! `Class` is a convenience view of the class name, which is always kept verbatim.
 
 use nalgebra::{Point3, Vector3};
-use vfield_geom::{Box3, CameraBox, CameraRig};
+use vfield_geom::Box3;
+
+use crate::camera::{CameraBox, CameraRig, observation_angle};
 
 /// The KITTI object classes, plus `Other` for any name KITTI does not define (kept verbatim in
 /// [`Object::class_name`]).
@@ -123,7 +125,7 @@ impl Object {
             class_name: class_name.to_string(),
             truncation: 0.0,
             occlusion: 0,
-            alpha: vfield_geom::box3::observation_angle(&camera_box),
+            alpha: observation_angle(&camera_box),
             bbox2d,
             camera_box,
             box3: Some(*b),

@@ -283,6 +283,35 @@ pub fn read_velodyne_bin(path: &Path, point_width: usize) -> Result<Vec<[f32; 4]
     Ok(read_points(path, &opts)?.xyzi)
 }
 
+/// Largest plausible intensity of a point (KITTI stores [0, 1], other sensors and simulators [0, 255]).
+pub const MAX_PLAUSIBLE_INTENSITY: f32 = 255.0;
+/// Largest plausible |z| of a vehicle LiDAR's point, metres.
+pub const MAX_PLAUSIBLE_ABS_Z: f32 = 20.0;
+/// Share of points outside those ranges above which a reading is implausible.
+const IMPLAUSIBLE_SHARE: f64 = 0.05;
+
+/// Why points decoded with some point width do not look like a vehicle LiDAR scan: more than 5 % of them with a
+/// height |z| above [`MAX_PLAUSIBLE_ABS_Z`] or (when `intensity` is set) an intensity outside
+/// [0, [`MAX_PLAUSIBLE_INTENSITY`]]. A cloud of 3 floats per point read as 4 (or the reverse) looks like this: its
+/// x, y and z values rotate through the z and intensity slots. `None` when the reading is plausible (or empty).
+#[must_use]
+pub fn implausible_points(points: &[[f32; 4]], intensity: bool) -> Option<String> {
+    if points.is_empty() {
+        return None;
+    }
+    let share = |bad: usize| bad as f64 / points.len() as f64;
+    let high = share(points.iter().filter(|p| !(-MAX_PLAUSIBLE_ABS_Z..=MAX_PLAUSIBLE_ABS_Z).contains(&p[2])).count());
+    let dim = share(points.iter().filter(|p| !(0.0..=MAX_PLAUSIBLE_INTENSITY).contains(&p[3])).count());
+    let mut why = Vec::new();
+    if high > IMPLAUSIBLE_SHARE {
+        why.push(format!("{:.0} % of the points have |z| > {MAX_PLAUSIBLE_ABS_Z} m", 100.0 * high));
+    }
+    if intensity && dim > IMPLAUSIBLE_SHARE {
+        why.push(format!("{:.0} % an intensity outside [0, {MAX_PLAUSIBLE_INTENSITY}]", 100.0 * dim));
+    }
+    (!why.is_empty()).then(|| why.join(" and "))
+}
+
 /// Encodes points as a KITTI `.bin` (4 little-endian `f32` per point).
 #[must_use]
 pub fn encode_velodyne_bin(points: &[[f32; 4]]) -> Vec<u8> {
@@ -401,5 +430,41 @@ mod tests {
         let w3 =
             parse_points(&[0u8; 24], Path::new("x"), &BinOptions { point_width: 3, ..BinOptions::default() }).unwrap();
         assert_eq!(w3.xyzi.len(), 2);
+    }
+
+    /// A small scan: ground ring at z = -1.7 and a car-like cluster, intensities in [0, 1].
+    fn scan(n: usize) -> Vec<[f32; 4]> {
+        (0..n)
+            .map(|i| {
+                let a = i as f32 * 0.37;
+                let r = 5.0 + (i % 40) as f32;
+                [r * a.cos(), r * a.sin(), if i % 5 == 0 { -0.8 } else { -1.7 }, (i % 100) as f32 / 100.0]
+            })
+            .collect()
+    }
+
+    #[test]
+    fn width_plausibility() {
+        let pts = scan(300);
+        assert_eq!(implausible_points(&pts, true), None);
+        assert_eq!(implausible_points(&[], true), None);
+        // the same scan written with 3 floats per point, read as 4
+        let bytes3: Vec<u8> = pts.iter().flat_map(|p| p[..3].iter().flat_map(|v| v.to_le_bytes())).collect();
+        let as4 = parse_points(&bytes3, Path::new("x"), &BinOptions::default()).unwrap();
+        let why = implausible_points(&as4.xyzi, true).unwrap();
+        assert!(why.contains("|z| > 20 m") && why.contains("intensity outside"), "{why}");
+        let as3 =
+            parse_points(&bytes3, Path::new("x"), &BinOptions { point_width: 3, ..BinOptions::default() }).unwrap();
+        assert_eq!(implausible_points(&as3.xyzi, false), None);
+        // and the 4-float scan read as 3
+        let bytes4 = encode_velodyne_bin(&pts);
+        let w3 =
+            parse_points(&bytes4, Path::new("x"), &BinOptions { point_width: 3, ..BinOptions::default() }).unwrap();
+        assert!(implausible_points(&w3.xyzi, false).is_some());
+        // a few outliers are not enough
+        let mut odd = pts;
+        odd[0][3] = 1000.0;
+        odd[1][2] = 45.0;
+        assert_eq!(implausible_points(&odd, true), None);
     }
 }

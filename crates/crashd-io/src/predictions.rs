@@ -37,7 +37,8 @@ pub fn prediction_to_object(p: &Prediction, calib: &Calib, image_size: (u32, u32
 /// Returns the path and how many predictions were dropped for lying outside the image.
 ///
 /// # Errors
-/// [`IoError::Unwritable`] for a non-finite box or score or a class name with whitespace; [`IoError::Os`].
+/// [`IoError::Unwritable`] for a non-finite box or score, a negative box size or a class name with whitespace
+/// (nothing is written then); [`IoError::Os`].
 pub fn write_predictions(
     dir: &Path,
     frame_id: &str,
@@ -46,6 +47,17 @@ pub fn write_predictions(
     image_size: (u32, u32),
 ) -> Result<(PathBuf, usize), IoError> {
     let path = dir.join(format!("{frame_id}.txt"));
+    // Checked before the image filter, so that a negative size is an error even where the box leaves the image.
+    if let Some((k, p)) = preds.iter().enumerate().find(|(_, p)| p.box3.size.iter().any(|v| *v < 0.0)) {
+        return Err(IoError::Unwritable {
+            path,
+            msg: format!(
+                "prediction {k} ({}) has a negative size (l, w, h) {:?}",
+                p.class_name,
+                p.box3.size.as_slice()
+            ),
+        });
+    }
     let objects: Vec<Object> = preds.iter().filter_map(|p| prediction_to_object(p, calib, image_size)).collect();
     let dropped = preds.len() - objects.len();
     crate::write_label_file(&path, &objects)?;
@@ -83,5 +95,22 @@ mod tests {
         assert_eq!(text.lines().count(), 1);
         assert_eq!(text.split_whitespace().count(), 16);
         assert!(text.starts_with("Car -1 -1 "));
+    }
+
+    #[test]
+    fn negative_size_is_an_error() {
+        let calib = Calib::nominal_kitti();
+        let dir = tempfile::tempdir().unwrap();
+        let good = Prediction {
+            class_name: "Car".into(),
+            box3: Box3::new([15.0, 2.0, -0.9], [3.9, 1.6, 1.5], 0.3),
+            score: 0.5,
+        };
+        // behind the camera, so the image filter would have dropped it silently
+        let bad = Prediction { box3: Box3::new([-15.0, 0.0, -0.9], [3.9, -1.6, 1.5], 0.0), ..good.clone() };
+        let e = write_predictions(dir.path(), "000002", &[good, bad], &calib, (1242, 375)).unwrap_err();
+        assert!(matches!(e, IoError::Unwritable { .. }), "{e}");
+        assert!(e.to_string().contains("000002.txt") && e.to_string().contains("prediction 1"), "{e}");
+        assert!(!dir.path().join("000002.txt").exists());
     }
 }

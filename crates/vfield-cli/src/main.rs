@@ -47,8 +47,14 @@ enum Command {
     Sim(cmd::sim::Args),
     /// Train the PointPillars detector of a TOML config on a KITTI-format directory (checkpoints, resume, AP).
     Train(cmd::train::Args),
-    /// Run a trained detector over a KITTI-format directory and write KITTI result files.
+    /// Run a trained detector over a dataset directory and write KITTI result files.
     Predict(cmd::predict::Args),
+    /// Learn the G x N adversarial vector fields of a bank against a trained detector (resumable, shardable).
+    Learn(Box<cmd::learn::Args>),
+    /// Inspect a field bank, or merge the shards of a sharded `vfield learn`.
+    Bank(cmd::bank::Args),
+    /// Deform a split with a bank and write the detector's predictions on it (for `vfield eval --asr-pred`).
+    Attack(Box<cmd::attack::Args>),
 }
 
 fn main() -> Result<()> {
@@ -61,6 +67,9 @@ fn main() -> Result<()> {
         Command::Sim(a) => cmd::sim::run(&a),
         Command::Train(a) => cmd::train::run(&a),
         Command::Predict(a) => cmd::predict::run(&a),
+        Command::Learn(a) => cmd::learn::run(&a),
+        Command::Bank(a) => cmd::bank::run(&a),
+        Command::Attack(a) => cmd::attack::run(&a),
     }
 }
 

@@ -2,15 +2,9 @@
 //! run directory contents, resumption of a finished run, KITTI result files with scores.
 #![allow(clippy::unwrap_used, clippy::expect_used)] // test helpers outside #[test] functions
 
-use std::path::Path;
-use std::process::Command;
+mod common;
 
-fn vfield(args: &[&str]) -> String {
-    let out = Command::new(env!("CARGO_BIN_EXE_vfield")).args(args).output().unwrap();
-    let text = format!("{}{}", String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr));
-    assert!(out.status.success(), "vfield {args:?} failed:\n{text}");
-    text
-}
+use common::{tiny_config, vfield};
 
 #[test]
 fn train_then_predict_on_simulated_frames() {
@@ -20,15 +14,7 @@ fn train_then_predict_on_simulated_frames() {
     let pred = tmp.path().join("pred");
     vfield(&["sim", "kitti", "--frames", "4", "--seed", "3", "--out", data.to_str().unwrap()]);
     // The tiny profile, two epochs, trained on the train split and validated on the val split.
-    let cfg = tmp.path().join("tiny.toml");
-    let text = std::fs::read_to_string(
-        Path::new(env!("CARGO_MANIFEST_DIR")).join("../vfield-detect/configs/pointpillars_tiny.toml"),
-    )
-    .unwrap()
-    .replace("epochs = 30", "epochs = 2")
-    .replace("train_split = \"\"", "train_split = \"train\"")
-    .replace("val_split = \"\"", "val_split = \"val\"");
-    std::fs::write(&cfg, text).unwrap();
+    let cfg = tiny_config(tmp.path(), 2);
     let train = || {
         vfield(&[
             "train",
@@ -52,7 +38,7 @@ fn train_then_predict_on_simulated_frames() {
     assert!(metrics[1]["val"]["Car/3d/moderate/R40"].is_number(), "{metrics}");
     // Rerunning a finished run resumes at its end and trains nothing more.
     let again = train();
-    assert!(again.contains("resumed after epoch 2"), "{again}");
+    assert!(again.contains("resuming after epoch 2"), "{again}");
 
     let out = vfield(&[
         "predict",

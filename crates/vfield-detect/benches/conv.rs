@@ -1,5 +1,5 @@
 //! The backbone's 3x3 convolutions, forward + backward (input and weight gradients), on burn-flex: burn's
-//! `Conv2d::forward` against `vfield_detect::conv::conv2d` (one im2col and one matrix product per pass, with its
+//! `Conv2d::forward` against `vfield_detect::kernels::conv::conv2d` (one im2col and one matrix product per pass, with its
 //! own backward; Winograd F(2x2, 3x3) for the stride-1 ones) and `conv::conv2d_im2col` (im2col for all), on the
 //! small profile's backbone shapes with a batch of 2 frames (the learning check's) and the kitti profile's
 //! stride-1 shapes with one frame (the train-step bench's).
@@ -48,10 +48,11 @@ fn bench(c: &mut Criterion) {
             // burn's own convolution takes seconds per step on the kitti maps.
             group.bench_function(format!("{name}/burn Conv2d"), |b| b.iter(|| step(|m, x| m.forward(x))));
         }
-        group.bench_function(format!("{name}/vfield conv2d"), |b| b.iter(|| step(vfield_detect::conv::conv2d)));
+        group
+            .bench_function(format!("{name}/vfield conv2d"), |b| b.iter(|| step(vfield_detect::kernels::conv::conv2d)));
         if s == 1 {
             group.bench_function(format!("{name}/vfield conv2d_im2col"), |b| {
-                b.iter(|| step(vfield_detect::conv::conv2d_im2col))
+                b.iter(|| step(vfield_detect::kernels::conv::conv2d_im2col))
             });
         }
     }

@@ -1,6 +1,6 @@
 //! Batch norm + ReLU in training mode, forward + backward (input, gamma and beta gradients), and with running
 //! statistics (inference), on burn-flex: burn's `relu(BatchNorm::forward)` against
-//! `vfield_detect::norm::batch_norm_relu` (one operation per pass, with its own backward), on backbone shapes of
+//! `vfield_detect::kernels::norm::batch_norm_relu` (one operation per pass, with its own backward), on backbone shapes of
 //! the small profile (batch 2) and of the KITTI profile (batch 1).
 #![allow(clippy::unwrap_used)]
 
@@ -11,7 +11,7 @@ use burn::prelude::*;
 use burn::tensor::Distribution;
 use burn::tensor::activation::relu;
 use criterion::{Criterion, criterion_group, criterion_main};
-use vfield_detect::norm::batch_norm_relu;
+use vfield_detect::kernels::norm::batch_norm_relu;
 
 fn bench(c: &mut Criterion) {
     common::keep_freed_memory();

@@ -1,4 +1,4 @@
-//! How well `augment::ground_plane` finds the ground under the labelled cars of a KITTI-layout dataset (e.g. the
+//! How well `vfield_geom::ground_plane` finds the ground under the labelled cars of a KITTI-layout dataset (e.g. the
 //! simulator's): `cargo run --release -p vfield-detect --example ground_check -- DIR [SPLIT] [FRAMES]`. Prints the
 //! distribution of (plane height at the box centre - box bottom) over the cars, with the camera-view filter on, as
 //! training loads the frames.
@@ -9,11 +9,15 @@ fn main() {
     let root = std::path::PathBuf::from(args.get(1).expect("usage: ground_check DIR [SPLIT] [FRAMES]"));
     let split = args.get(2).cloned().unwrap_or_else(|| "train".into());
     let limit: usize = args.get(3).map_or(100, |s| s.parse().unwrap());
-    let frames = vfield_detect::data::load_kitti(&root, &split, true, &["Car".to_string()], limit).unwrap();
+    let dir =
+        crashd_io::KittiDir::open(&root, crashd_io::KittiOptions { split: Some(split), ..Default::default() }).unwrap();
+    let names = ["Car".to_string()];
+    let opts = vfield_detect::data::LoadOptions { class_names: &names, fov_filter: true, limit };
+    let frames = vfield_detect::data::load(&dir, &root.display().to_string(), &opts).unwrap().frames;
     let (mut err, mut bottoms, mut none) = (Vec::new(), Vec::new(), 0usize);
     for f in &frames {
         let s = &f.sample;
-        let Some(g) = vfield_detect::augment::ground_plane(&s.points, &s.boxes) else {
+        let Some(g) = vfield_geom::ground_plane(&s.points, &s.boxes) else {
             none += 1;
             continue;
         };

@@ -584,10 +584,7 @@ impl Config {
     /// # Errors
     /// [`ConfigError::Parse`] with line and column, or [`ConfigError::Invalid`].
     pub fn from_toml_str(text: &str, path: &Path) -> Result<Self, ConfigError> {
-        let cfg: Self = toml::from_str(text).map_err(|e| {
-            let (line, column) = e.span().map_or((0, 0), |s| line_col(text, s.start));
-            ConfigError::Parse { path: path.to_path_buf(), line, column, message: e.message().to_string() }
-        })?;
+        let cfg: Self = parse_toml(text, path)?;
         cfg.model.validate(path)?;
         if cfg.train.batch_size == 0 {
             return Err(ConfigError::Invalid {
@@ -603,9 +600,7 @@ impl Config {
     /// # Errors
     /// As [`Self::from_toml_str`], plus [`ConfigError::Io`].
     pub fn load(path: &Path) -> Result<Self, ConfigError> {
-        let text =
-            std::fs::read_to_string(path).map_err(|source| ConfigError::Io { path: path.to_path_buf(), source })?;
-        Self::from_toml_str(&text, path)
+        Self::from_toml_str(&read_text(path)?, path)
     }
 
     /// The resolved configuration (every default written out) as TOML.
@@ -645,6 +640,25 @@ impl Config {
         };
         Self::from_toml_str(text, Path::new(name))
     }
+}
+
+/// Parses TOML text into `T`; a syntax or schema error names `path`, its line and column.
+///
+/// # Errors
+/// [`ConfigError::Parse`].
+pub fn parse_toml<T: serde::de::DeserializeOwned>(text: &str, path: &Path) -> Result<T, ConfigError> {
+    toml::from_str(text).map_err(|e| {
+        let (line, column) = e.span().map_or((0, 0), |s| line_col(text, s.start));
+        ConfigError::Parse { path: path.to_path_buf(), line, column, message: e.message().to_string() }
+    })
+}
+
+/// A configuration file's text.
+///
+/// # Errors
+/// [`ConfigError::Io`] naming the file.
+pub fn read_text(path: &Path) -> Result<String, ConfigError> {
+    std::fs::read_to_string(path).map_err(|source| ConfigError::Io { path: path.to_path_buf(), source })
 }
 
 /// 1-based line and column of a byte offset.

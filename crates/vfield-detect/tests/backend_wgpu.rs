@@ -6,7 +6,7 @@
 mod common;
 
 use burn::prelude::*;
-use vfield_detect::train::device_by_name;
+use vfield_detect::run::device::device_by_name;
 use vfield_detect::{Config, Detector, PointBatch, PointPillars};
 
 #[test]
@@ -15,7 +15,7 @@ fn wgpu_matches_flex_forward_and_backward() {
     let flex = device_by_name("flex").unwrap().autodiff();
     let wgpu = device_by_name("wgpu").unwrap().autodiff();
     flex.seed(1);
-    let a = PointPillars::new(&cfg.model, &flex).unwrap().freeze();
+    let a = Detector::freeze(PointPillars::new(&cfg.model, &flex).unwrap());
     // The same weights on the other device.
     let b = a.clone().fork(&wgpu);
     let s = common::scene("w", 3, 4);

@@ -6,7 +6,7 @@
 mod common;
 
 use burn::prelude::*;
-use vfield_detect::{Config, Detector, PointBatch, PointPillars};
+use vfield_detect::{Config, Detector, Frozen, PointBatch, PointPillars};
 use vfield_geom::rng::SplitMix64;
 
 /// A fixed scalar of the proposals: weighted scores and residuals, so every output contributes.
@@ -33,8 +33,9 @@ fn displacement_gradient_matches_finite_differences() {
     let device = Device::flex().autodiff();
     device.seed(3);
     // Frozen: batch norm uses its running statistics, no weight gradient, as when fields are learned.
-    let model = PointPillars::new(&cfg.model, &device).unwrap().freeze();
-    let plain = model.valid();
+    let model = Frozen::new(PointPillars::new(&cfg.model, &device).unwrap());
+    assert!(model.is_frozen());
+    let plain = model.get().valid();
 
     let mut s = common::scene("g", 2, 11);
     // Points in no pillar: behind the sensor, beyond the range, above it.
@@ -73,7 +74,7 @@ fn displacement_gradient_matches_finite_differences() {
     assert!(nonzero > 100, "only {nonzero} non-zero gradient entries");
 
     // Central differences must not move a point across a pillar or range boundary.
-    let grid = model.meta().grid;
+    let grid = model.get().meta().grid;
     let h = 5e-3f32;
     let safe = |i: usize| {
         let p = s.points[i];

@@ -6,8 +6,8 @@ mod common;
 
 use vfield_detect::Config;
 use vfield_detect::data::LabelledFrame;
-use vfield_detect::evaluate::{evaluate, predict_frames};
-use vfield_detect::train::{TrainOptions, train};
+use vfield_detect::run::evaluate::{evaluate, predict_frames};
+use vfield_detect::run::train::{NoProgress, TrainOptions, train};
 
 #[test]
 fn tiny_pointpillars_overfits_eight_frames() {
@@ -24,7 +24,7 @@ fn tiny_pointpillars_overfits_eight_frames() {
         .collect();
     let run = tempfile::tempdir().unwrap();
     let t = std::time::Instant::now();
-    let report = train(&cfg, &samples, &[], run.path(), &TrainOptions::flex()).unwrap();
+    let report = train(&cfg, &samples, &[], run.path(), &TrainOptions::flex(), &mut NoProgress).unwrap();
     let secs = t.elapsed().as_secs_f64();
     let first = report.history.first().unwrap().loss;
     let last = report.history.last().unwrap().loss;

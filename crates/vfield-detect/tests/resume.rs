@@ -6,11 +6,11 @@
 mod common;
 
 use std::path::Path;
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
 use vfield_detect::Config;
 use vfield_detect::data::LabelledFrame;
-use vfield_detect::train::{RunState, TrainOptions, train};
+use vfield_detect::run::train::{NoProgress, RunState, TrainOptions, train};
 
 fn config() -> Config {
     let mut cfg = Config::builtin("tiny").unwrap();
@@ -19,7 +19,7 @@ fn config() -> Config {
     cfg
 }
 
-fn samples() -> Vec<vfield_detect::augment::Sample> {
+fn samples() -> Vec<vfield_detect::Sample> {
     (0..4).map(|i| common::scene(&format!("{i:06}"), 2, 300 + i)).collect()
 }
 
@@ -27,7 +27,7 @@ fn samples() -> Vec<vfield_detect::augment::Sample> {
 #[test]
 fn child_trainer() {
     let Ok(dir) = std::env::var("VFIELD_DETECT_RESUME_CHILD") else { return };
-    let _ = train(&config(), &samples(), &[], Path::new(&dir), &TrainOptions::flex());
+    let _ = train(&config(), &samples(), &[], Path::new(&dir), &TrainOptions::flex(), &mut NoProgress);
 }
 
 fn epochs_done(dir: &Path) -> usize {
@@ -40,36 +40,20 @@ fn epochs_done(dir: &Path) -> usize {
 #[test]
 fn kill_9_then_resume() {
     let killed = tempfile::tempdir().unwrap();
-    let exe = std::env::current_exe().unwrap();
-    let mut child = std::process::Command::new(exe)
-        .args(["--exact", "child_trainer", "--nocapture", "--test-threads", "1"])
-        .env("VFIELD_DETECT_RESUME_CHILD", killed.path())
-        .stdout(std::process::Stdio::null())
-        .stderr(std::process::Stdio::null())
-        .spawn()
-        .unwrap();
-    let t0 = Instant::now();
-    while epochs_done(killed.path()) < 2 {
-        assert!(t0.elapsed() < Duration::from_secs(120), "child made no progress");
-        if let Ok(Some(status)) = child.try_wait() {
-            panic!("child exited early: {status}");
-        }
-        std::thread::sleep(Duration::from_millis(20));
-    }
-    // Child::kill sends SIGKILL on Unix: no destructor, no flush, exactly `kill -9`.
-    child.kill().unwrap();
-    child.wait().unwrap();
+    common::kill_when("child_trainer", "VFIELD_DETECT_RESUME_CHILD", killed.path(), Duration::from_secs(120), |d| {
+        epochs_done(d) >= 2
+    });
     let at_kill = epochs_done(killed.path());
     assert!((2..6).contains(&at_kill), "killed after {at_kill} epochs");
 
-    let resumed = train(&config(), &samples(), &[], killed.path(), &TrainOptions::flex()).unwrap();
+    let resumed = train(&config(), &samples(), &[], killed.path(), &TrainOptions::flex(), &mut NoProgress).unwrap();
     assert_eq!(resumed.resumed_from, at_kill);
     assert_eq!(resumed.history.len(), 6);
     assert_eq!(resumed.history.iter().map(|m| m.epoch).collect::<Vec<_>>(), (1..=6).collect::<Vec<_>>());
 
     // The same seed without interruption gives the same losses epoch by epoch.
     let clean = tempfile::tempdir().unwrap();
-    let full = train(&config(), &samples(), &[], clean.path(), &TrainOptions::flex()).unwrap();
+    let full = train(&config(), &samples(), &[], clean.path(), &TrainOptions::flex(), &mut NoProgress).unwrap();
     for (a, b) in resumed.history.iter().zip(&full.history) {
         let rel = (a.loss - b.loss).abs() / b.loss.abs().max(1e-12);
         assert!(rel < 1e-3, "epoch {}: resumed {} vs uninterrupted {}", a.epoch, a.loss, b.loss);
@@ -78,7 +62,7 @@ fn kill_9_then_resume() {
     // A different config in the same directory is refused.
     let mut other = config();
     other.train.seed = 99;
-    assert!(train(&other, &samples(), &[], killed.path(), &TrainOptions::flex()).is_err());
+    assert!(train(&other, &samples(), &[], killed.path(), &TrainOptions::flex(), &mut NoProgress).is_err());
 }
 
 #[test]
@@ -93,7 +77,7 @@ fn a_time_limit_shortens_the_schedule_instead_of_cutting_it() {
         .map(|sample| LabelledFrame { sample, objects: Vec::new(), calib: None, image_size: None })
         .collect();
     let dir = tempfile::tempdir().unwrap();
-    let r = train(&cfg, &samples(), &val, dir.path(), &TrainOptions::flex()).unwrap();
+    let r = train(&cfg, &samples(), &val, dir.path(), &TrainOptions::flex(), &mut NoProgress).unwrap();
     assert_eq!((r.history.len(), r.planned_epochs), (1, 1));
     assert_eq!(r.history[0].planned_epochs, 1);
     assert!(!r.history[0].val.is_empty(), "the last epoch of the plan is validated");
@@ -101,12 +85,12 @@ fn a_time_limit_shortens_the_schedule_instead_of_cutting_it() {
         serde_json::from_str(&std::fs::read_to_string(dir.path().join("state.json")).unwrap()).unwrap();
     assert_eq!((state.epochs_done, state.planned_epochs), (1, 1));
     // Calling again continues the shortened plan: it is complete, nothing more is trained.
-    let again = train(&cfg, &samples(), &val, dir.path(), &TrainOptions::flex()).unwrap();
+    let again = train(&cfg, &samples(), &val, dir.path(), &TrainOptions::flex(), &mut NoProgress).unwrap();
     assert_eq!((again.resumed_from, again.history.len()), (1, 1));
 
     // Without fitting, the same limit stops after the first epoch with the full plan left unfinished.
     cfg.train.fit_time_limit = false;
     let dir = tempfile::tempdir().unwrap();
-    let r = train(&cfg, &samples(), &val, dir.path(), &TrainOptions::flex()).unwrap();
+    let r = train(&cfg, &samples(), &val, dir.path(), &TrainOptions::flex(), &mut NoProgress).unwrap();
     assert_eq!((r.history.len(), r.planned_epochs), (1, 6));
 }

@@ -33,61 +33,32 @@ pub struct Loaded {
     pub with_2d: bool,
 }
 
-/// The ids of a split file: one per line, blank lines skipped, surrounding spaces trimmed.
-///
-/// # Errors
-/// [`EvalError::Io`] when the file cannot be read.
-pub fn read_split(path: &Path) -> Result<Vec<String>, EvalError> {
-    let text =
-        std::fs::read_to_string(path).map_err(|source| crashd_io::IoError::Os { path: path.to_path_buf(), source })?;
-    Ok(text.lines().map(str::trim).filter(|l| !l.is_empty()).map(str::to_string).collect())
-}
-
-/// The stems of the `*.txt` files of a directory, sorted.
-///
-/// # Errors
-/// [`EvalError::Dir`] when the directory cannot be listed.
-pub fn label_ids(dir: &Path) -> Result<Vec<String>, EvalError> {
-    let rd = std::fs::read_dir(dir).map_err(|source| EvalError::Dir { path: dir.to_path_buf(), source })?;
-    let mut ids = Vec::new();
-    for e in rd {
-        let e = e.map_err(|source| EvalError::Dir { path: dir.to_path_buf(), source })?;
-        let p = e.path();
-        if p.extension().is_some_and(|x| x == "txt")
-            && p.is_file()
-            && let Some(stem) = p.file_stem().and_then(|s| s.to_str())
-        {
-            ids.push(stem.to_string());
-        }
-    }
-    ids.sort();
-    Ok(ids)
-}
-
 /// Reads the ground truth of `gt_dir` and the predictions of `pred_dir` for the split's ids (all ground-truth
 /// ids when `split` is `None`), in parallel.
 ///
 /// # Errors
 /// [`EvalError::SplitFrameMissing`] for a split id without a label file, [`EvalError::Io`] for an unreadable or
-/// malformed file (naming file:line), [`EvalError::Dir`] for an unreadable directory.
+/// malformed file (naming file:line; split files are read by [`crashd_io::kitti::read_split_lines`], which also
+/// refuses a repeated id) or an unlistable ground-truth directory, [`EvalError::Dir`] for a missing prediction
+/// directory.
 pub fn load_kitti_dirs(gt_dir: &Path, pred_dir: &Path, split: Option<&Path>, two_d: TwoD) -> Result<Loaded, EvalError> {
     let ids = match split {
         Some(s) => {
-            let ids = read_split(s)?;
-            for (k, id) in ids.iter().enumerate() {
+            let lines = crashd_io::kitti::read_split_lines(s)?;
+            for (line, id) in &lines {
                 let gt = gt_dir.join(format!("{id}.txt"));
                 if !gt.is_file() {
                     return Err(EvalError::SplitFrameMissing {
                         split: s.to_path_buf(),
-                        line: k + 1,
+                        line: *line,
                         id: id.clone(),
                         gt,
                     });
                 }
             }
-            ids
+            lines.into_iter().map(|(_, id)| id).collect()
         }
-        None => label_ids(gt_dir)?,
+        None => crashd_io::kitti::list_stems(gt_dir, "txt")?,
     };
     if !pred_dir.is_dir() {
         return Err(EvalError::Dir {
@@ -128,4 +99,35 @@ pub fn load_kitti_dirs(gt_dir: &Path, pred_dir: &Path, split: Option<&Path>, two
         })
         .collect();
     Ok(Loaded { frames, missing_predictions, with_2d })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const CAR: &str = "Car 0.00 0 -1.58 587.0 173.3 614.1 200.1 1.65 1.67 3.64 -0.65 1.71 46.70 -1.59\n";
+
+    #[test]
+    fn split_lines_and_repeats_come_from_crashd_io() {
+        let tmp = tempfile::tempdir().unwrap();
+        let (gt, dt) = (tmp.path().join("gt"), tmp.path().join("dt"));
+        std::fs::create_dir_all(&gt).unwrap();
+        std::fs::create_dir_all(&dt).unwrap();
+        std::fs::write(gt.join("000000.txt"), CAR).unwrap();
+        std::fs::write(gt.join("000001.txt"), CAR).unwrap();
+        std::fs::write(dt.join("000000.txt"), "").unwrap();
+        // no split: the label files' stems, sorted
+        let all = load_kitti_dirs(&gt, &dt, None, TwoD::Auto).unwrap();
+        assert_eq!(all.frames.iter().map(|f| f.id.as_str()).collect::<Vec<_>>(), ["000000", "000001"]);
+        assert_eq!(all.missing_predictions, ["000001"]);
+        // the split's own line numbers, blank lines included
+        let split = tmp.path().join("split.txt");
+        std::fs::write(&split, "000001\n\n 000009 \n").unwrap();
+        let e = load_kitti_dirs(&gt, &dt, Some(&split), TwoD::Auto).unwrap_err();
+        assert!(matches!(&e, EvalError::SplitFrameMissing { line: 3, id, .. } if id == "000009"), "{e:?}");
+        // a repeated id is refused, naming both lines
+        std::fs::write(&split, "000001\n000000\n000001\n").unwrap();
+        let e = load_kitti_dirs(&gt, &dt, Some(&split), TwoD::Auto).unwrap_err().to_string();
+        assert!(e.contains("split.txt:3:1") && e.contains("repeats line 1"), "{e}");
+    }
 }

@@ -1,12 +1,6 @@
-//! The KITTI devkit's evaluation rules, step for step as the Python evaluator (`kitti_object_eval_python` of
-//! second.pytorch -> OpenPCDet / mmdetection3d) implements them: `clean_data`, `compute_statistics_jit`,
-//! `get_thresholds`, precision / AOS with the running maximum, and AP over 40 (R40) or 11 (R11) samples.
-//!
-//! Each function names the Python function it reproduces. The only intended difference is the overlaps: ours are
-//! exact `f64` (from `vfield_geom::iou`), theirs are computed in `f32` by `rotate_iou_gpu_eval`, which also gets
-//! identical rotated boxes wrong (see the crate docs). A second, documented difference: a threshold at which no
-//! detection is counted (TP + FP = 0, possible only when the one detection above it went to an ignored ground
-//! truth) gives precision 0 here and NaN (hence an AP of NaN) in Python.
+//! The KITTI devkit's evaluation rules, step for step as the Python evaluator (`kitti_object_eval_python`)
+//! implements them, so that our APs compare with published ones; the two differences are documented.
+//! Details: docs/EVALUATION.md, "Module notes", `devkit`.
 
 use crate::config::{ClassSpec, Difficulty, MAX_OCCLUSION, MAX_TRUNCATION, MIN_HEIGHT_PX, Metric, N_SAMPLE_PTS};
 use crate::object::EvalFrame;

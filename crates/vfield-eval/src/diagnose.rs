@@ -1,17 +1,6 @@
 //! Where a detector's 3D AP goes: the box errors of matched detections, parameter by parameter, and "oracle"
 //! APs, the AP after replacing one group of a matched detection's parameters by the ground truth's.
-//!
-//! A detection is matched to a ground-truth box of its class when their BEV centres lie within
-//! [`MatchSpec::max_center_m`] and its score is at least [`MatchSpec::min_score`]; the pairs are taken greedily,
-//! nearest first, so that each box and each detection is used once. Errors are `detection - ground truth` in the
-//! evaluation frame (see [`crate::object`]: right, forward, up; the frame's origin is the sensor), split along
-//! and across the horizontal view ray to the ground-truth centre.
-//!
-//! An oracle leaves everything else alone: the unmatched detections, the scores, and therefore the ranking. If
-//! the 3D AP with the [`Oracle::Vertical`] replacement is far above the measured one, the detector's heights are
-//! what it is missing; the BEV AP does not move under that oracle, by construction. The figures answer "which
-//! parameter is worth fixing", not "what AP would a better detector get": a better detector would also change
-//! its scores.
+//! Details: docs/EVALUATION.md, "Module notes", `diagnose`.
 
 use vfield_geom::{Box3, wrap_angle};
 

@@ -1,19 +1,10 @@
 //! The evaluator's own input types ([`EvalObject`], [`EvalFrame`]), decoupled from any file format, and the
 //! mapping of KITTI camera boxes into the evaluation frame in which every IoU is computed.
-//!
-//! ## The evaluation frame
-//! The KITTI devkit and the Python evaluators compute overlaps in the rectified camera frame: the bird's-eye view
-//! is the camera x-z plane with the box turned by `rotation_y`, the height overlap runs along camera y from the
-//! bottom-centre location upwards (`y - h .. y`). We express that as a [`Box3`] in the right-handed frame
-//! `(x_eval, y_eval, z_eval) = (x_cam, z_cam, -y_cam)` (right, forward, up), a proper rotation of the camera
-//! frame, so that `vfield_geom::iou` sees an ordinary upright box: centre `(x, z, -y + h/2)`, size `(l, w, h)`,
-//! `yaw = -rotation_y`. Every overlap the devkit computes is preserved exactly by this map (it is a rigid motion
-//! of the same boxes). Data that only has LiDAR boxes (CrashD) can be evaluated in the LiDAR frame instead: IoU
-//! is invariant under any rigid motion that keeps the boxes upright, as long as ground truth and predictions
-//! share the frame.
+//! Details: docs/EVALUATION.md, "Module notes", `object`.
 
+use crashd_io::CameraBox;
 use nalgebra::{Point3, Vector3};
-use vfield_geom::{Box3, CameraBox};
+use vfield_geom::Box3;
 
 /// The devkit's class name for "ignore detections in this image region".
 pub const DONT_CARE: &str = "DontCare";
@@ -32,7 +23,8 @@ pub struct EvalObject {
     pub alpha: f64,
     /// 2D image box `[x1, y1, x2, y2]` in pixels; `None` for data without images (CrashD).
     pub bbox2d: Option<[f64; 4]>,
-    /// The 3D box in the evaluation frame (see the module docs); `None` for DontCare regions.
+    /// The 3D box in the evaluation frame (docs/EVALUATION.md, "Module notes", `object`); `None` for DontCare
+    /// regions.
     pub box3: Option<Box3>,
     /// Detection score; ground truth carries 0.
     pub score: f64,

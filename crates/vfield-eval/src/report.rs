@@ -1,10 +1,6 @@
 //! Reports: Markdown tables (AP R40 and R11 side by side and labelled, ground-truth counts, TP / FP / FN, the
 //! CrashD tables shaped like the paper's), the flat JSON schema, and per-frame TP / FP / FN lists (JSON lines).
-//!
-//! JSON schema (one object): `{"frames": N, "metrics": [{"class": "Car", "metric": "2d"|"bev"|"3d"|"aos",
-//! "iou": 0.7, "difficulty": "easy"|"moderate"|"hard"|"all"|"0-20m"|"20-40m"|"40m+", "ap_r40": 77.1,
-//! "ap_r11": 76.9, "num_gt": 1234}, ...]}`; AP in percent, `iou` the minimum overlap (strictly exceeded by a
-//! match), `num_gt` the ground truth counted for recall. The range-bin difficulties appear only when evaluated.
+//! Details (the JSON schema): docs/EVALUATION.md, "Module notes", `report`.
 
 use std::collections::BTreeMap;
 use std::fmt::Write as _;
@@ -20,7 +16,7 @@ use crate::error::EvalError;
 use crate::kitti::Evaluation;
 use crate::object::EvalFrame;
 
-/// The JSON document of an evaluation (the schema in the module docs).
+/// The JSON document of an evaluation (the schema: docs/EVALUATION.md).
 ///
 /// # Errors
 /// Only if serialisation fails (it does not for finite numbers; non-finite ones become `null`).

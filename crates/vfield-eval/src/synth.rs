@@ -2,8 +2,8 @@
 //! camera frame with projected 2D boxes, difficulty fields, DontCare regions, and perturbed, scored predictions.
 //! Same seed, same frames. Not a dataset: no points, only what the evaluator reads.
 
+use crashd_io::CameraBox;
 use nalgebra::{Point3, Vector3};
-use vfield_geom::CameraBox;
 use vfield_geom::rng::SplitMix64;
 
 use crate::object::{DONT_CARE, EvalFrame, EvalObject, eval_from_camera_box};

@@ -3,13 +3,13 @@
 
 #![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)] // test helpers outside #[test] fns
 
+use crashd_io::CameraBox;
 use nalgebra::{Point3, Vector3};
 use proptest::prelude::*;
 use vfield_eval::config::ClassSpec;
 use vfield_eval::devkit::{FrameProblem, OverlapView, clean_data};
 use vfield_eval::object::eval_from_camera_box;
 use vfield_eval::{Difficulty, EvalConfig, EvalFrame, EvalObject, Metric, evaluate};
-use vfield_geom::CameraBox;
 
 const CAR_L: f64 = 3.9;
 

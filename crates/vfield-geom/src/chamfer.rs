@@ -1,17 +1,6 @@
 //! Chamfer distance between two point sets, one-way and symmetric, as used by the Chamfer attack baseline
 //! (the paper's supplementary: `L_adv + 0.1 * C(p + m, p)`, constrained `C < 0.3`).
-//!
-//! Definitions (euclidean distances, not squared, in metres):
-//! - one-way `C(X, Y) = (1 / |X|) * sum_{x in X} min_{y in Y} |x - y|`, the mean nearest-neighbour distance
-//!   from `X` to `Y` ([`chamfer_one_way`]);
-//! - symmetric `C(X, Y) + C(Y, X)`, the sum of both one-way terms ([`chamfer_symmetric`]).
-//!
-//! The nearest neighbours come from a kiddo kd-tree built once over `Y`; each distance is then recomputed in
-//! `f64` from the `f32` coordinates, so the result is the brute-force value up to which of two (almost) equally
-//! near points the tree returns.
-//!
-//! Edge cases: an empty `X` gives 0 (nothing to move); a non-empty `X` against an empty `Y` gives
-//! `f64::INFINITY` (no neighbour exists); any non-finite coordinate gives `f64::NAN`.
+//! Details: docs/METHOD.md, "vfield-geom's algorithms", `chamfer`.
 
 use kiddo::{ImmutableKdTree, SquaredEuclidean};
 

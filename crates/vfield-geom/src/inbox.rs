@@ -1,23 +1,6 @@
 //! Points in boxes for a whole frame: which points of a cloud lie in which [`Box3`], without testing every point
 //! against every box. Owns the BEV grid over the boxes; the per-point test is exactly [`Box3::contains`].
-//!
-//! The boxes' axis-aligned footprints (grown by the margin and a rounding slack) are binned into a uniform BEV
-//! grid; a point looks up its cell and runs the exact box-local test only against the few boxes binned there.
-//! The exact test evaluates the same `f64` expressions as [`Box3::contains`] (point coordinates widened from
-//! `f32` exactly), so the results agree bit for bit with the brute-force loop
-//! `boxes[j].contains(&xyz_f64(&points[i]), margin)`: boundary included, margin added to every half size.
-//! Boxes whose footprint is not finite (infinite size or margin, NaN yaw, ...) are tested against every point,
-//! which keeps that agreement for any input.
-//!
-//! Relation to OpenPCDet (checked against its sources): the KITTI infos' `num_points_in_gt` comes from
-//! `box_utils.in_hull` (a scipy Delaunay hull of the eight `f32` corners) over the points inside the camera field
-//! of view only, not over the whole scan; `roiaware_pool3d_utils.points_in_boxes_cpu` (used for the GT database
-//! and point removal) computes in `f32`, tests `|z - cz| <= dz / 2` with no margin and `|local| < d / 2 + 0.01`
-//! (strict, a 1 cm margin) in x and y. With `margin = 0` our test can differ from `in_hull` only for points within
-//! `f32` rounding (about 1e-6 m) of a face: on the OpenPCDet KITTI sample (`../shared/data/kitti-sample`, six
-//! frames, ten labelled objects) it reproduces every `num_points_in_gt` exactly, with or without the FOV filter.
-//!
-//! Point indices are `u32`: a frame beyond `u32::MAX + 1` points has its tail ignored by [`points_in_boxes`].
+//! Details: docs/METHOD.md, "vfield-geom's algorithms", `inbox`.
 
 use crate::box3::Box3;
 use crate::point::PointXyz;

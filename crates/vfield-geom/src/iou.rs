@@ -1,27 +1,6 @@
 //! Exact rotated intersection-over-union of [`Box3`]s, bird's-eye view and 3D, single pairs and M x N matrices.
-//! Owns the convex clipping of two BEV rectangles; all arithmetic is `f64`.
-//!
-//! The BEV overlap is the exact area of the intersection of the two footprints: one rectangle is expressed in the
-//! local frame of the other, where the other is axis-aligned, and clipped by its four edges (Sutherland-Hodgman).
-//! A vertex within a tiny tolerance (`1e-12` of the boxes' size) of a clipping edge counts as inside, so parallel
-//! and coincident edges never produce a division by a near-zero number; the clipped coordinate is snapped onto
-//! the edge. The 3D IoU is `BEV overlap area x z overlap / union volume` (the boxes are upright).
-//!
-//! **Identical boxes give 1 at any yaw** (exactly 1 for bitwise-equal boxes, within 1e-12 for the same rectangle
-//! written with a yaw that differs by pi or a quarter turn with l and w swapped). The widely used Python
-//! evaluators do not: `rotate_iou_gpu_eval` of second.pytorch, copied into OpenPCDet's and mmdetection3d's KITTI
-//! evaluation, builds the intersection polygon from "corner inside the other box" and "edge crosses edge" tests
-//! in `f32`, both of which fail on coincident edges, and returns about 0 for a box compared with itself at some
-//! yaws (OpenPCDet issue #972: `3.08e-10` for the box `[-49.39, 17.50, 6.42, 2.79, 3.135]`; second.pytorch
-//! pull request #157; mmdetection3d issue #2910). We give 1 there, so our KITTI AP can differ from theirs on
-//! such pairs (rare in real predictions, whose edges are almost never exactly coincident with the ground truth).
-//!
-//! The result is exactly symmetric (`iou(a, b) == iou(b, a)` bitwise): the pair is put in a canonical order
-//! before clipping. Zero-size, negative-size or non-finite boxes give 0, never NaN.
-//!
-//! The matrix functions precompute each box's frame (sin, cos, half sizes, bounding circle, AABB) once
-//! and reject far pairs with a bounding-circle and an AABB test before the exact clip; with the crate's `rayon`
-//! feature, large matrices are filled in parallel, one column per task.
+//! Owns the convex clipping of two BEV rectangles, all in `f64`, so that identical boxes give 1 at any yaw.
+//! Details: docs/METHOD.md, "vfield-geom's algorithms", `iou`.
 
 use std::cmp::Ordering;
 

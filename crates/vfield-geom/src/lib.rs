@@ -8,12 +8,14 @@
 //!
 //! | module | owns |
 //! |---|---|
-//! | [`box3`] | [`Box3`], its local frame and corners, KITTI camera-rect <-> LiDAR boxes ([`CameraRig`]) |
+//! | [`box3`] | [`Box3`] (LiDAR frame), its local frame, corners and containment |
 //! | [`iou`] | exact rotated BEV / 3D IoU and pairwise matrices |
 //! | [`inbox`] | points in boxes for a whole frame |
 //! | [`field`] | lattice, [`field::VectorField`], [`field::FieldParams`], the deformation and its reusable plan |
 //! | [`rotation`] | relative rotation and the G bins (also distance / point-count groupings) |
-//! | [`transform`] | the [`transform::Deformation`] seam: fields, SN resizing, test-time point noise |
+//! | [`deformation`] | the [`Deformation`] seam (never adds or removes a point): fields, SN resizing |
+//! | [`noise`] | test-time point noise (removes or adds points; not a deformation) |
+//! | [`ground`] | the ground plane of a scene fitted to its points |
 //! | [`chamfer`] | Chamfer distances |
 //! | [`rng`] | the seeded generator behind every random choice |
 //!
@@ -54,19 +56,25 @@
 //! ```
 pub mod box3;
 pub mod chamfer;
+pub mod deformation;
 pub mod field;
+pub mod ground;
 pub mod inbox;
 pub mod iou;
+pub mod noise;
 pub mod point;
 pub mod rng;
 pub mod rotation;
-pub mod transform;
+#[cfg(test)]
+mod test_support;
 
-pub use box3::{Box3, CameraBox, CameraRig, wrap_angle};
+pub use box3::{Box3, wrap_angle};
 pub use chamfer::{chamfer_one_way, chamfer_symmetric};
+pub use deformation::{DeformContext, DeformError, DeformReport, Deformation, FieldDeformation, SnResize};
 pub use field::{Aggregation, DeformPlan, FieldError, FieldIndex, FieldParams, Lattice, Variant, VectorField};
+pub use ground::{GroundPlane, ground_plane};
 pub use inbox::{box_index_per_point, count_points_in_boxes, points_in_boxes};
 pub use iou::{bev_overlap_area, iou_3d, iou_3d_matrix, iou_bev, iou_bev_matrix};
+pub use noise::{NoiseReport, PointNoise};
 pub use point::PointXyz;
 pub use rotation::{Bins, GroupBy, relative_rotation};
-pub use transform::{DeformContext, DeformReport, Deformation, FieldDeformation, PointNoise, SnResize};

@@ -91,10 +91,12 @@ impl Bins {
     pub fn bin(&self, value: f64) -> usize {
         let g = self.len();
         if self.by == GroupBy::RelativeRotation && self.edges.len() == g + 1 {
-            // Equal bins over the circle: exact arithmetic, robust at the wrap.
+            // Equal bins over the circle, possibly shifted (bin 0 starting at `lo`, not at -pi): the angle's offset
+            // from `lo` modulo the span, so an angle below `lo` wraps into the last bin.
             let (lo, hi) = (self.edges[0], self.edges[g]);
-            let a = wrap_angle(value);
-            let f = ((a - lo) / (hi - lo) * g as f64).floor();
+            let span = hi - lo;
+            let a = (wrap_angle(value) - lo).rem_euclid(span);
+            let f = (a / span * g as f64).floor();
             return (f.max(0.0) as usize).min(g - 1);
         }
         // First edge strictly above the value, minus one.
@@ -146,6 +148,30 @@ mod tests {
         assert_eq!(b.bin(PI), 0); // wraps
         assert_eq!(b.bin(0.0), 6);
         assert_eq!(b.bin(7.0 * PI), 0);
+    }
+
+    /// Bins shifted by half a bin: the rear (0), side (pi / 2) and front (-pi) views fall in bin middles, and an
+    /// angle below the first edge wraps into the last bin.
+    #[test]
+    fn shifted_rotation_bins_wrap() {
+        let g = 12;
+        let w = 2.0 * std::f64::consts::PI / g as f64;
+        let b = Bins::equal_width(
+            GroupBy::RelativeRotation,
+            -std::f64::consts::PI + w / 2.0,
+            std::f64::consts::PI + w / 2.0,
+            g,
+        );
+        for view in [0.0, std::f64::consts::FRAC_PI_2, -std::f64::consts::FRAC_PI_2, -std::f64::consts::PI] {
+            assert_eq!(b.bin(view - 0.45 * w), b.bin(view + 0.45 * w), "view {view}");
+        }
+        assert_eq!(b.bin(-std::f64::consts::PI), g - 1);
+        assert_eq!(b.bin(-std::f64::consts::PI + 0.51 * w), 0);
+        let mut seen = vec![0usize; g];
+        for i in 0..1200 {
+            seen[b.bin(-std::f64::consts::PI + (i as f64 + 0.5) * 2.0 * std::f64::consts::PI / 1200.0)] += 1;
+        }
+        assert!(seen.iter().all(|&n| n == 100), "{seen:?}");
     }
 
     #[test]

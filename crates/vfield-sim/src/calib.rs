@@ -1,8 +1,8 @@
 //! The simulated camera: KITTI's calibration of the 2011-09-26 drives (P2, R0_rect, Tr_velo_to_cam,
 //! Tr_imu_to_velo, as in training frame 000000) and the 1242 x 375 image the 2D boxes are clipped to.
 
+use crashd_io::CameraRig;
 use nalgebra::{Matrix3, Matrix3x4};
-use vfield_geom::CameraRig;
 
 /// Image size `(width, height)` in pixels.
 pub const IMAGE_SIZE: (u32, u32) = (1242, 375);

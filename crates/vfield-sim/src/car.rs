@@ -1,9 +1,6 @@
 //! Procedural cars: ten body styles (five *normal*, five *rare*) as parametric lofts with wheels, cabin,
 //! see-through windows and a visible interior, in a local frame (x forward, y left, z up, ground at z = 0).
-//!
-//! The body is a loft of cross-section rings along x, dense enough (about 8 cm between rings, 30 vertices per
-//! ring) for the damage model to dent it smoothly. The label box of a car is its body's exact extent
-//! (mirrors stick out of it, as on real KITTI labels).
+//! Details: docs/SIM.md, "Module notes", `car`.
 
 use crate::mesh::{Material, Mesh, Surface};
 use crate::noise;

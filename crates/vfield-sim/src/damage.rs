@@ -1,18 +1,6 @@
 //! Crash damage as a mesh deformation: vertices near the impact point are pushed along the impact direction
 //! with a smooth falloff and a crumple noise, on the struck half of the car only.
-//!
-//! Peak intrusion depth (normal cars; rare cars, structurally weaker, take 1.3 times as much):
-//!
-//! | intensity | depth | falloff radius (linear / t-bone) |
-//! |---|---|---|
-//! | light    | 0.10 m | 0.45 m / 0.60 m |
-//! | moderate | 0.25 m | 0.65 m / 0.85 m |
-//! | hard     | 0.45 m | 0.90 m / 1.10 m |
-//!
-//! The push decays behind the struck face over a crumple length of `3 * depth + 0.3 m`, capped at 45 % of the
-//! car's extent along the impact axis and so that nothing within 0.15 m of the centre plane moves (the far half
-//! never moves; the surface never folds over itself: the depth is also capped at the crumple length / 2.2). Crumple noise adds up to 30 % of the depth along the
-//! impact direction and 15 % across it.
+//! Details: docs/SIM.md, "Module notes", `damage`.
 
 use crate::noise;
 

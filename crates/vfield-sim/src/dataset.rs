@@ -1,23 +1,13 @@
-//! Whole datasets: frames rendered in parallel (rayon) and written through crashd-io in the KITTI layout
-//! (`kitti`) or, for `crashd`, in the KITTI layout and the native CrashD layout; named size profiles; and the
-//! generator as a `crashd_io::FrameSource`.
-//!
-//! Layouts written under `out`:
-//! - `kitti`: `training/{velodyne,label_2,calib}/NNNNNN.*`, `ImageSets/{train,val}.txt` (first half train, second
-//!   half val), `sim_objects.csv` (per object: model, damage, distance, points, visible share).
-//! - `crashd`: `kitti/` as above with damaged scene `s` as frame `2s` and its clean twin as `2s + 1`
-//!   (`ImageSets/val.txt` = all, `crash.txt`, `clean.txt`, and one list per class folder), plus `crashd/` in the
-//!   native layout: class folders `NN_<linear|tbone>_<normal|unusual>_<light|moderate|hard>` and `clean_exNN`
-//!   sharing frame ids. Class numbers: tens digit 1 normal / 2 rare; units 1-3 linear hard / moderate / light,
-//!   4-6 t-bone hard / moderate / light (so `21_linear_unusual_hard`, as in CrashD's own example).
+//! Whole datasets: frames rendered in parallel (rayon) and written through crashd-io in the KITTI layout (and, for
+//! `crashd`, the native CrashD layout too); named size profiles; the generator as a `crashd_io::FrameSource`.
+//! Details: docs/SIM.md, "Module notes", `dataset`.
 
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicUsize, Ordering};
 
 use crashd_io::crashd::{CarKind, CrashdCar, CrashdCategory, CrashdWriter, Intensity};
-use crashd_io::{Calib, Frame, FrameMeta, FrameSource, IoError, Object};
+use crashd_io::{Calib, CameraRig, Frame, FrameMeta, FrameSource, IoError, Object};
 use rayon::prelude::*;
-use vfield_geom::CameraRig;
 
 use crate::calib::{IMAGE_SIZE, KittiCalib};
 use crate::damage::{DamageKind, Severity};
@@ -201,7 +191,7 @@ pub fn render_crash_pair(seed: u64, index: usize) -> Result<(SimFrame, SimFrame)
     Ok((render_scene(pair.damaged, &sensor, scan_seed, &rig), render_scene(pair.clean, &sensor, scan_seed, &rig)))
 }
 
-/// The CrashD class folder of a category (see the module docs for the numbering).
+/// The CrashD class folder of a category (the numbering: docs/SIM.md, "Module notes", `dataset`).
 #[must_use]
 pub fn crashd_category(c: &CrashCategory) -> CrashdCategory {
     let car = if c.rare { CarKind::Rare } else { CarKind::Normal };

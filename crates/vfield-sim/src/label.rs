@@ -1,13 +1,10 @@
 //! Ground truth from a render: per object its LiDAR and camera boxes, observation angle, 2D box, truncation
 //! from the image bounds, occlusion level from the visible share of its rays, and its point count.
-//!
-//! Occlusion level (KITTI: 0 fully visible, 1 partly occluded, 2 largely occluded, 3 unknown) from the visible
-//! share `s` = rays whose first surface is the object / rays that would meet it alone: `s >= 0.8` -> 0,
-//! `s >= 0.4` -> 1, otherwise 2; 3 when no ray of the sensor can meet the object at all.
+//! Details: docs/SIM.md, "Module notes", `label`.
 
+use crashd_io::{CameraBox, CameraRig, observation_angle};
 use nalgebra::Point3;
-use vfield_geom::box3::observation_angle;
-use vfield_geom::{Box3, CameraBox, CameraRig};
+use vfield_geom::Box3;
 
 use crate::render::{self, Scan};
 use crate::scene::{ObjectClass, Scene};
@@ -96,7 +93,7 @@ pub fn image_box_and_truncation(rig: &CameraRig, b: &Box3, image_size: (f64, f64
     }
 }
 
-/// Occlusion level of a visible share (see the module docs); `alone_rays == 0` gives 3 (unknown).
+/// Occlusion level of a visible share (docs/SIM.md, "Module notes", `label`); `alone_rays == 0` gives 3 (unknown).
 #[must_use]
 pub fn occlusion_level(visible_share: f64, alone_rays: u32) -> u8 {
     if alone_rays == 0 {

@@ -85,8 +85,23 @@ fn crashd_dataset_reads_back_in_both_layouts() {
         CrashdDir::open(&dir.path().join("crashd"), CrashdOptions { calib: Some(calib), ..CrashdOptions::default() })
             .unwrap();
     assert!(native.problems().is_empty(), "{:?}", native.problems());
+    assert!(native.warnings().is_empty(), "{:?}", native.warnings());
     assert_eq!(native.folders().len(), 4);
     assert_eq!(native.len(), 4);
+    // The info pickles hold the types of CrashD's format description: `frame` a str, `occluded` and
+    // `truncated` ints (always 0 for `truncated`).
+    for folder in native.folders() {
+        let pkl = folder.dir.join(crashd_io::crashd::INFOS_FILE);
+        let crashd_io::pickle::Value::List(items) = crashd_io::pickle::read_pickle(&pkl).unwrap() else {
+            panic!("{}: not a list", pkl.display())
+        };
+        assert!(!items.is_empty());
+        for it in &items {
+            assert!(matches!(it.get("frame"), Some(crashd_io::pickle::Value::Str(_))), "{it:?}");
+            assert!(matches!(it.get("occluded"), Some(crashd_io::pickle::Value::Int(_))), "{it:?}");
+            assert_eq!(it.get("truncated"), Some(&crashd_io::pickle::Value::Int(0)));
+        }
+    }
     let kitti = KittiDir::open(&dir.path().join("kitti"), KittiOptions::default()).unwrap();
     assert_eq!(kitti.len(), 4);
     for i in 0..native.len() {

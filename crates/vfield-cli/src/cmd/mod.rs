@@ -1,7 +1,10 @@
 //! One module per subcommand.
+pub mod attack;
+pub mod bank;
 pub mod demo;
 pub mod eval;
 pub mod inspect;
+pub mod learn;
 pub mod predict;
 pub mod sim;
 pub mod train;

@@ -1,12 +1,14 @@
-//! `vfield train`: trains the PointPillars detector of a TOML config on a KITTI-format directory, with checkpoints
-//! each epoch (a rerun with the same `--out` resumes), validation AP, and weights + metrics + config in the run dir.
+//! `vfield train`: trains the PointPillars detector of a TOML config on a dataset directory (KITTI, CrashD or
+//! Waymo KITTI-format), with checkpoints each epoch (a rerun with the same `--out` resumes), validation AP, and
+//! weights + metrics + config in the run dir. The progress bar is drawn here, from the trainer's observer.
 
-use std::path::PathBuf;
+use std::io::{IsTerminal, Write};
+use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result};
 use vfield_detect::Config;
-use vfield_detect::data::load_kitti;
-use vfield_detect::train::{TrainOptions, train};
+use vfield_detect::data::{LoadOptions, Loaded, load};
+use vfield_detect::run::train::{EpochMetrics, StepProgress, TrainObserver, TrainOptions, train};
 
 /// Arguments of `vfield train`.
 #[derive(Debug, clap::Args)]
@@ -14,7 +16,8 @@ pub struct Args {
     /// TOML configuration, or a built-in profile name (`kitti`, `small`, `tiny`).
     #[arg(long)]
     pub config: String,
-    /// KITTI-format data directory (holding `training/` and `ImageSets/`, or `velodyne/` itself).
+    /// Dataset directory: KITTI-format (holding `training/` and `ImageSets/`, or `velodyne/` itself), Waymo in
+    /// KITTI format, or CrashD.
     #[arg(long)]
     pub data: PathBuf,
     /// Run directory (created; an existing run with the same config resumes).
@@ -38,24 +41,132 @@ pub fn load_config(spec: &str) -> Result<Config> {
     }
 }
 
-/// The autodiff device of a backend name.
+/// The (non-autodiff) device of a backend name.
 pub fn device(name: &str) -> Result<vfield_detect::Device> {
-    vfield_detect::train::device_by_name(name).map_err(anyhow::Error::msg).with_context(|| format!("device `{name}`"))
+    Ok(vfield_detect::run::device::device_by_name(name)?)
+}
+
+/// The frames of `split` (empty: every frame) of the dataset at `data`, whatever its layout; the loaders'
+/// warnings are printed.
+pub fn load_split(data: &Path, split: &str, fov_filter: bool, classes: &[String], limit: usize) -> Result<Loaded> {
+    let split_opt = (!split.is_empty()).then_some(split);
+    let opened = crashd_io::layout::open_split(data, split_opt)
+        .with_context(|| format!("opening {} (split `{split}`)", data.display()))?;
+    for p in &opened.problems {
+        eprintln!("warning: {p}");
+    }
+    let name = format!("{} (split `{split}`)", data.display());
+    let loaded = load(&*opened.source, &name, &LoadOptions { class_names: classes, fov_filter, limit })?;
+    print_warnings(&loaded.warnings);
+    Ok(loaded)
+}
+
+/// Prints loader warnings, at most ten and a count of the rest.
+pub fn print_warnings(warnings: &[String]) {
+    for w in warnings.iter().take(10) {
+        eprintln!("warning: {w}");
+    }
+    if warnings.len() > 10 {
+        eprintln!("warning: ... and {} more", warnings.len() - 10);
+    }
+}
+
+/// Draws the trainer's progress: a bar on a terminal, one flushed line per epoch otherwise (a log file).
+struct Progress {
+    bar: Option<indicatif::ProgressBar>,
+}
+
+impl Progress {
+    fn new(quiet: bool) -> Self {
+        let bar = (!quiet && std::io::stderr().is_terminal()).then(|| {
+            let b = indicatif::ProgressBar::new(0);
+            b.set_style(
+                indicatif::ProgressStyle::with_template("{elapsed_precise} [{bar:30}] {pos}/{len} steps  {msg}")
+                    .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
+            );
+            b
+        });
+        Self { bar }
+    }
+}
+
+impl TrainObserver for Progress {
+    fn started(&mut self, resumed_from: usize, steps_done: usize, planned_steps: usize) {
+        if resumed_from > 0 {
+            eprintln!("resuming after epoch {resumed_from}");
+        }
+        if let Some(b) = &self.bar {
+            b.set_length(planned_steps as u64);
+            b.set_position(steps_done as u64);
+        }
+    }
+
+    fn step(&mut self, p: &StepProgress) {
+        if let Some(b) = &self.bar {
+            let [l, lc, ll, ld] = p.loss;
+            b.set_length(p.planned_steps as u64);
+            b.set_position(p.steps_done as u64);
+            b.set_message(format!(
+                "epoch {}/{}  loss {l:.4} (cls {lc:.4} loc {ll:.4} dir {ld:.4})  {:.2} frames/s",
+                p.epoch + 1,
+                p.planned_epochs,
+                p.frames_per_s
+            ));
+        }
+    }
+
+    fn epoch(&mut self, m: &EpochMetrics) {
+        let line = epoch_line(m);
+        match &self.bar {
+            Some(b) => b.println(line),
+            None => {
+                let mut err = std::io::stderr().lock();
+                // A log that cannot be written to is no reason to stop training.
+                let _ = writeln!(err, "{line}").and_then(|()| err.flush());
+            }
+        }
+    }
+}
+
+impl Drop for Progress {
+    fn drop(&mut self) {
+        if let Some(b) = &self.bar {
+            b.finish_and_clear();
+        }
+    }
+}
+
+fn epoch_line(m: &EpochMetrics) -> String {
+    let ap = m.val.get("Car/3d/moderate/R40").or_else(|| m.val.get("Car/3d/all/R40"));
+    format!(
+        "epoch {:3}/{}  loss {:.4} (cls {:.4} loc {:.4} dir {:.4})  lr {:.2e}  {:.2} frames/s  {:.1} s{}",
+        m.epoch,
+        m.planned_epochs,
+        m.loss,
+        m.loss_cls,
+        m.loss_loc,
+        m.loss_dir,
+        m.lr,
+        m.frames_per_s,
+        m.seconds,
+        ap.map(|v| format!("  Car 3D AP R40 {v:.2}")).unwrap_or_default()
+    )
 }
 
 pub fn run(a: &Args) -> Result<()> {
     let cfg = load_config(&a.config)?;
     let classes = cfg.model.class_names();
-    let limit = cfg.train.max_train_frames;
-    let train_frames = load_kitti(&a.data, &cfg.data.train_split, cfg.data.fov_filter, &classes, limit)
-        .with_context(|| format!("loading training frames from {}", a.data.display()))?;
+    let (fov, limit) = (cfg.data.fov_filter, cfg.train.max_train_frames);
+    let train_frames = load_split(&a.data, &cfg.data.train_split, fov, &classes, limit)
+        .with_context(|| format!("loading the training frames from {}", a.data.display()))?;
     let val = if cfg.data.val_split.is_empty() {
         Vec::new()
     } else {
-        load_kitti(&a.data, &cfg.data.val_split, cfg.data.fov_filter, &classes, cfg.train.max_val_frames)
-            .with_context(|| format!("loading validation frames from {}", a.data.display()))?
+        load_split(&a.data, &cfg.data.val_split, fov, &classes, cfg.train.max_val_frames)
+            .with_context(|| format!("loading the validation frames from {}", a.data.display()))?
+            .frames
     };
-    let samples: Vec<_> = train_frames.into_iter().map(|f| f.sample).collect();
+    let samples: Vec<_> = train_frames.frames.into_iter().map(|f| f.sample).collect();
     eprintln!(
         "training `{}` on {} frames ({} validation), {} epochs, batch {}, run dir {}",
         cfg.name,
@@ -65,11 +176,11 @@ pub fn run(a: &Args) -> Result<()> {
         cfg.train.batch_size,
         a.out.display()
     );
-    let opts = TrainOptions { device: device(&a.device)?.autodiff(), progress: !a.quiet, ..TrainOptions::flex() };
-    let report = train(&cfg, &samples, &val, &a.out, &opts).context("training")?;
-    if report.resumed_from > 0 {
-        eprintln!("resumed after epoch {}", report.resumed_from);
-    }
+    let opts = TrainOptions { device: device(&a.device)?.autodiff(), ..TrainOptions::flex() };
+    let mut progress = Progress::new(a.quiet);
+    let report = train(&cfg, &samples, &val, &a.out, &opts, &mut progress)
+        .with_context(|| format!("training into {}", a.out.display()))?;
+    drop(progress);
     if report.planned_epochs < cfg.train.epochs {
         eprintln!(
             "the schedule was shortened to {} of {} epochs to fit the time limit of {} s (train.fit_time_limit)",
@@ -77,18 +188,7 @@ pub fn run(a: &Args) -> Result<()> {
         );
     }
     for m in &report.history {
-        let ap = m.val.get("Car/3d/moderate/R40").or_else(|| m.val.get("Car/3d/all/R40"));
-        println!(
-            "epoch {:3}  loss {:.4} (cls {:.4} loc {:.4} dir {:.4})  lr {:.2e}  {:.2} frames/s{}",
-            m.epoch,
-            m.loss,
-            m.loss_cls,
-            m.loss_loc,
-            m.loss_dir,
-            m.lr,
-            m.frames_per_s,
-            ap.map(|v| format!("  Car 3D AP R40 {v:.2}")).unwrap_or_default()
-        );
+        println!("{}", epoch_line(m));
     }
     println!("weights, metrics and config in {}", a.out.display());
     Ok(())

@@ -1,8 +1,8 @@
 //! Synthetic scenes for the end-to-end tests: a ground plane and cars sampled on the box faces the sensor sees,
-//! all from a seed, so the tests need no data on disk.
-#![allow(dead_code)]
+//! all from a seed, so the tests need no data on disk; and the SIGKILL helper of the resumption tests.
+#![allow(dead_code, clippy::panic, clippy::expect_used)]
 
-use vfield_detect::augment::Sample;
+use vfield_detect::Sample;
 use vfield_geom::Box3;
 use vfield_geom::rng::SplitMix64;
 
@@ -73,4 +73,34 @@ pub fn scene(id: &str, cars: usize, seed: u64) -> Sample {
     }
     let n = boxes.len();
     Sample { id: id.to_string(), points, boxes, classes: vec![0; n] }
+}
+
+/// Runs the test `child` of this test binary in a child process with `env_var` set to `dir`, waits until
+/// `ready(dir)` holds, and kills it with SIGKILL (`Child::kill` on Unix: no destructor, no flush, exactly
+/// `kill -9`). Panics when the child exits first or makes no progress within `timeout`.
+pub fn kill_when(
+    child: &str,
+    env_var: &str,
+    dir: &std::path::Path,
+    timeout: std::time::Duration,
+    ready: impl Fn(&std::path::Path) -> bool,
+) {
+    let exe = std::env::current_exe().expect("the test binary");
+    let mut proc = std::process::Command::new(exe)
+        .args(["--exact", child, "--nocapture", "--test-threads", "1"])
+        .env(env_var, dir)
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .expect("spawning the child");
+    let t0 = std::time::Instant::now();
+    while !ready(dir) {
+        assert!(t0.elapsed() < timeout, "child made no progress");
+        if let Ok(Some(status)) = proc.try_wait() {
+            panic!("child exited early: {status}");
+        }
+        std::thread::sleep(std::time::Duration::from_millis(20));
+    }
+    proc.kill().expect("killing the child");
+    proc.wait().expect("reaping the child");
 }

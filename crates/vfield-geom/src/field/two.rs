@@ -1,11 +1,6 @@
-//! The k <= 2 plan on the regular lattice, a chunk of points at a time.
-//!
-//! The scalar loop of [`FieldIndex::plan_into`] spent most of its time waiting: every point is a chain of a
-//! rounding, a table load, a square root, a division and a few data-dependent choices. Here the points inside
-//! the box are first gathered (box-local coordinates and sensor offsets) into a small structure of arrays, and
-//! then every step runs across the whole chunk with selects instead of branches, which the compiler turns into
-//! SIMD code (SSE2 on the baseline x86-64 target). The result is the same plan as the scalar path: the same
-//! roots, the same weights to a few ulps, and the tie rule (lower root index) is kept.
+//! The k <= 2 plan on the regular lattice, a chunk of points at a time (the augmentation's hot path): branch-free
+//! steps over a structure of arrays that compile to SIMD, giving the same plan as [`FieldIndex::plan_into`].
+//! Details: docs/METHOD.md, "vfield-geom's algorithms", `field::two`.
 
 // Lane loops index several arrays with one lane number; iterator zips over five arrays would hide that.
 #![allow(clippy::needless_range_loop)]

@@ -1,0 +1,157 @@
+//! The safetensors layout of banks and shards: f32 tensors and string metadata. The writer is ours so that the
+//! same bank gives the same bytes (the safetensors crate keeps metadata in a `HashMap`, whose order changes from
+//! run to run); the reader is the safetensors crate's, which checks the header and the offsets.
+
+use std::collections::{BTreeMap, HashMap};
+use std::path::Path;
+
+use crate::error::BankError;
+
+/// A named f32 tensor, row-major.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Tensor32 {
+    /// Name in the file.
+    pub name: String,
+    /// Shape.
+    pub shape: Vec<usize>,
+    /// Values, `shape.iter().product()` of them.
+    pub data: Vec<f32>,
+}
+
+/// Serialises `tensors` (names distinct) and `metadata` as safetensors: an 8-byte little-endian header length, the
+/// JSON header (keys sorted, `__metadata__` first, padded with spaces to 8 bytes, as the safetensors crate pads),
+/// then the tensors' little-endian data in name order.
+#[must_use]
+pub fn to_bytes(tensors: &[Tensor32], metadata: &BTreeMap<String, String>) -> Vec<u8> {
+    let mut order: Vec<&Tensor32> = tensors.iter().collect();
+    order.sort_by(|a, b| a.name.cmp(&b.name));
+    // The header as the safetensors crate writes it (`__metadata__` first, then each tensor's `dtype`, `shape`,
+    // `data_offsets` in that order), with the metadata keys sorted.
+    let mut text = format!("{{\"__metadata__\":{}", json(metadata));
+    let mut offset = 0usize;
+    for t in &order {
+        let n = 4 * t.data.len();
+        text.push_str(&format!(
+            ",{}:{{\"dtype\":\"F32\",\"shape\":{},\"data_offsets\":[{offset},{}]}}",
+            json(&t.name),
+            json(&t.shape),
+            offset + n
+        ));
+        offset += n;
+    }
+    text.push('}');
+    let mut text = text.into_bytes();
+    text.resize(text.len().next_multiple_of(8), b' ');
+    let mut out = Vec::with_capacity(8 + text.len() + offset);
+    out.extend_from_slice(&(text.len() as u64).to_le_bytes());
+    out.extend_from_slice(&text);
+    for t in order {
+        for v in &t.data {
+            out.extend_from_slice(&v.to_le_bytes());
+        }
+    }
+    out
+}
+
+/// JSON text of a header value (strings, maps of strings and shapes cannot fail to serialise).
+fn json<T: serde::Serialize + ?Sized>(v: &T) -> String {
+    serde_json::to_string(v).unwrap_or_default()
+}
+
+/// Reads a safetensors buffer: its metadata and every tensor, which must be f32. `path` names the file in errors.
+///
+/// # Errors
+/// [`BankError::Format`] for anything safetensors refuses (truncation, a corrupt header, bad offsets);
+/// [`BankError::Tensor`] for a tensor of another dtype.
+pub fn from_bytes(bytes: &[u8], path: &Path) -> Result<(HashMap<String, String>, Vec<Tensor32>), BankError> {
+    let fmt = |e: safetensors::SafeTensorError| BankError::Format { path: path.to_path_buf(), message: e.to_string() };
+    let (_, header) = safetensors::SafeTensors::read_metadata(bytes).map_err(fmt)?;
+    let metadata = header.metadata().clone().unwrap_or_default();
+    let st = safetensors::SafeTensors::deserialize(bytes).map_err(fmt)?;
+    let mut tensors = Vec::new();
+    for (name, view) in st.tensors() {
+        if view.dtype() != safetensors::Dtype::F32 {
+            return Err(BankError::Tensor {
+                path: path.to_path_buf(),
+                tensor: name,
+                message: format!("dtype {:?}, expected F32", view.dtype()),
+            });
+        }
+        let data = view.data().chunks_exact(4).map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]])).collect();
+        tensors.push(Tensor32 { name, shape: view.shape().to_vec(), data });
+    }
+    tensors.sort_by(|a, b| a.name.cmp(&b.name));
+    Ok((metadata, tensors))
+}
+
+/// Reads a whole file.
+///
+/// # Errors
+/// [`BankError::Os`].
+pub fn read_file(path: &Path) -> Result<Vec<u8>, BankError> {
+    std::fs::read(path).map_err(|source| BankError::Os { path: path.to_path_buf(), source })
+}
+
+/// Writes `bytes` to `path` atomically: a temporary file beside it, flushed, then renamed over it, so a reader
+/// never sees half a bank and a killed writer leaves the old file (or none).
+///
+/// # Errors
+/// [`BankError::Os`] naming the file that failed.
+pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), BankError> {
+    use std::io::Write;
+    fn os(p: &Path) -> impl FnOnce(std::io::Error) -> BankError + '_ {
+        move |source| BankError::Os { path: p.to_path_buf(), source }
+    }
+    let name = path.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
+    let tmp = path.with_file_name(format!(".{name}.{}.tmp", std::process::id()));
+    let mut f = std::fs::File::create(&tmp).map_err(os(&tmp))?;
+    f.write_all(bytes).and_then(|()| f.sync_all()).map_err(os(&tmp))?;
+    drop(f);
+    std::fs::rename(&tmp, path).map_err(os(path))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn safetensors_reads_what_we_write_and_the_bytes_are_stable() {
+        let t = vec![
+            Tensor32 { name: "roots".into(), shape: vec![2, 3], data: vec![1.0, 2.0, 3.0, 4.0, 5.0, 6.0] },
+            Tensor32 { name: "fields".into(), shape: vec![1, 2, 3], data: vec![0.5; 6] },
+        ];
+        let mut m = BTreeMap::new();
+        m.insert("b".to_string(), "2".to_string());
+        m.insert("a".to_string(), "[1,2]".to_string());
+        let bytes = to_bytes(&t, &m);
+        assert_eq!(bytes, to_bytes(&[t[1].clone(), t[0].clone()], &m), "tensor order does not matter");
+        let (meta, back) = from_bytes(&bytes, Path::new("x")).unwrap();
+        assert_eq!(meta.get("a").map(String::as_str), Some("[1,2]"));
+        assert_eq!(back, vec![t[1].clone(), t[0].clone()]);
+        // With one metadata key (where a HashMap has one order) the safetensors crate writes the same bytes.
+        let one: BTreeMap<String, String> = [("k".to_string(), "v".to_string())].into();
+        let le: Vec<Vec<u8>> = t.iter().map(|x| x.data.iter().flat_map(|v| v.to_le_bytes()).collect()).collect();
+        let views: Vec<(String, safetensors::tensor::TensorView<'_>)> = t
+            .iter()
+            .zip(&le)
+            .map(|(x, b)| {
+                (
+                    x.name.clone(),
+                    safetensors::tensor::TensorView::new(safetensors::Dtype::F32, x.shape.clone(), b).unwrap(),
+                )
+            })
+            .collect();
+        let theirs = safetensors::serialize(views, Some(one.clone().into_iter().collect())).unwrap();
+        assert_eq!(to_bytes(&t, &one), theirs);
+        let header_len = u64::from_le_bytes(bytes[..8].try_into().unwrap()) as usize;
+        assert_eq!(header_len % 8, 0);
+        assert_eq!(bytes.len(), 8 + header_len + 4 * 12);
+        // Truncated and corrupt files are refused with the file's name.
+        let e = from_bytes(&bytes[..bytes.len() - 3], Path::new("cut.safetensors")).unwrap_err();
+        assert!(e.to_string().starts_with("cut.safetensors: not a valid safetensors file"), "{e}");
+        let mut bad = bytes.clone();
+        bad[9] = b'#';
+        assert!(matches!(from_bytes(&bad, Path::new("x")), Err(BankError::Format { .. })));
+        assert!(matches!(from_bytes(&[1, 2], Path::new("x")), Err(BankError::Format { .. })));
+    }
+}

@@ -1,0 +1,282 @@
+//! [`BankMeta`]: everything a bank's fields need to be applied as they were learned (lattice, eps, k, aggregation,
+//! ray and clamp, the grouping and its bin edges, the class) and where they came from (seeds, detector, frames,
+//! final loss and ASR). It becomes the safetensors `__metadata__`, one string per key.
+
+use std::collections::BTreeMap;
+
+use vfield_geom::{Aggregation, Bins, FieldParams, GroupBy};
+
+/// The version of the file layout this crate writes and reads.
+pub const FORMAT_VERSION: u32 = 1;
+
+/// The detector the fields were learned against.
+#[derive(Debug, Clone, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
+pub struct DetectorInfo {
+    /// Its configuration's name (`small`, `kitti`, a file's `name`).
+    pub config: String,
+    /// sha256 of its weight file, hex.
+    pub weights_sha256: String,
+}
+
+/// How one variant's learning ended.
+#[derive(Debug, Clone, PartialEq, Default, serde::Serialize, serde::Deserialize)]
+pub struct VariantStats {
+    /// Its seed.
+    pub seed: u64,
+    /// Epochs run.
+    pub epochs: usize,
+    /// The adversarial loss of the last epoch (mean per deformed object).
+    pub final_l_adv: f64,
+    /// The attack success rate on the validation split at the end, percent (`None`: not measured).
+    pub final_asr: Option<f64>,
+}
+
+/// What a bank holds besides its vectors.
+#[derive(Debug, Clone, PartialEq)]
+pub struct BankMeta {
+    /// Lattice and application parameters.
+    pub params: FieldParams,
+    /// The grouping of objects into the G fields (kind and `G + 1` edges).
+    pub bins: Bins,
+    /// Variants per group (N).
+    pub variants: usize,
+    /// The object class the fields deform (KITTI spelling).
+    pub class: String,
+    /// Objects with fewer points inside their box are not deformed (in learning and in augmentation).
+    pub min_points: usize,
+    /// The Table 5 variant the fields were made as (`full`, `ray`, `unleash`, `no-learn`).
+    pub variant_kind: String,
+    /// The detector they were learned against.
+    pub detector: DetectorInfo,
+    /// Training frames used.
+    pub frames: usize,
+    /// Per variant, how its learning ended.
+    pub stats: Vec<VariantStats>,
+    /// The learning configuration, as TOML text (empty for hand-made banks).
+    pub learn_config: String,
+}
+
+impl BankMeta {
+    /// Metadata of a bank of `bins.len() x variants` fields with defaults for the rest.
+    #[must_use]
+    pub fn new(params: FieldParams, bins: Bins, variants: usize, class: &str) -> Self {
+        Self {
+            params,
+            bins,
+            variants,
+            class: class.to_string(),
+            min_points: 1,
+            variant_kind: "full".to_string(),
+            detector: DetectorInfo::default(),
+            frames: 0,
+            stats: Vec::new(),
+            learn_config: String::new(),
+        }
+    }
+
+    /// G.
+    #[must_use]
+    pub fn groups(&self) -> usize {
+        self.bins.len()
+    }
+
+    /// The name of a grouping kind in files.
+    #[must_use]
+    pub fn group_by_name(by: GroupBy) -> &'static str {
+        match by {
+            GroupBy::RelativeRotation => "relative-rotation",
+            GroupBy::Distance => "distance",
+            GroupBy::PointCount => "point-count",
+        }
+    }
+
+    fn group_by_from_name(s: &str) -> Option<GroupBy> {
+        Some(match s {
+            "relative-rotation" => GroupBy::RelativeRotation,
+            "distance" => GroupBy::Distance,
+            "point-count" => GroupBy::PointCount,
+            _ => return None,
+        })
+    }
+
+    /// The metadata as safetensors strings (keys sorted; numbers in their shortest round-trip form, lists as JSON
+    /// arrays of numbers, so that Python's `json.loads` reads them).
+    #[must_use]
+    pub fn to_strings(&self) -> BTreeMap<String, String> {
+        let p = &self.params;
+        let json = |v: serde_json::Value| v.to_string();
+        let mut m = BTreeMap::new();
+        let mut put = |k: &str, v: String| {
+            m.insert(k.to_string(), v);
+        };
+        put("format", "vfield-bank".into());
+        put("format_version", FORMAT_VERSION.to_string());
+        put("class", self.class.clone());
+        put("groups", self.groups().to_string());
+        put("variants", self.variants.to_string());
+        put("t", p.t.to_string());
+        put("eps", p.eps.to_string());
+        put("k", p.k.to_string());
+        put("aggregation", p.aggregation.name().to_string());
+        put("ray_constraint", p.ray_constraint.to_string());
+        put("clamp", p.clamp.to_string());
+        put("box_margin", p.box_margin.to_string());
+        put("default_box", json(serde_json::json!(p.default_box)));
+        put("grouping", Self::group_by_name(self.bins.by).to_string());
+        put("bin_edges", json(serde_json::json!(self.bins.edges)));
+        put("min_points", self.min_points.to_string());
+        put("variant_kind", self.variant_kind.clone());
+        put("detector_config", self.detector.config.clone());
+        put("detector_sha256", self.detector.weights_sha256.clone());
+        put("frames", self.frames.to_string());
+        put("seeds", json(serde_json::json!(self.stats.iter().map(|s| s.seed).collect::<Vec<_>>())));
+        put("epochs", json(serde_json::json!(self.stats.iter().map(|s| s.epochs).collect::<Vec<_>>())));
+        put("final_l_adv", json(serde_json::json!(self.stats.iter().map(|s| s.final_l_adv).collect::<Vec<_>>())));
+        put("final_asr", json(serde_json::json!(self.stats.iter().map(|s| s.final_asr).collect::<Vec<_>>())));
+        put("learn_config", self.learn_config.clone());
+        put("root_order", "(ix * ny + iy) * nz + iz, x along the heading, cell centres of B_o".into());
+        m
+    }
+
+    /// Parses [`Self::to_strings`]; `Err` names the key and what is wrong with it.
+    ///
+    /// # Errors
+    /// `(key, message)` of the first missing or malformed entry.
+    pub fn from_strings(m: &std::collections::HashMap<String, String>) -> Result<Self, (String, String)> {
+        let get = |k: &str| m.get(k).ok_or_else(|| (k.to_string(), "missing".to_string()));
+        let parse = |k: &str| -> Result<f64, (String, String)> {
+            let v = get(k)?;
+            v.parse::<f64>().map_err(|e| (k.to_string(), format!("`{v}` is not a number: {e}")))
+        };
+        let parse_usize = |k: &str| -> Result<usize, (String, String)> {
+            let v = get(k)?;
+            v.parse::<usize>().map_err(|e| (k.to_string(), format!("`{v}` is not a count: {e}")))
+        };
+        let parse_bool = |k: &str| -> Result<bool, (String, String)> {
+            let v = get(k)?;
+            v.parse::<bool>().map_err(|e| (k.to_string(), format!("`{v}` is not true/false: {e}")))
+        };
+        // Lists of numbers are parsed number by number with Rust's correctly rounded parser (serde_json's default
+        // float parser may be off by an ulp, and a bank must read back bit for bit).
+        let parse_list = |k: &str| -> Result<Vec<Option<f64>>, (String, String)> {
+            let v = get(k)?;
+            number_list(v).map_err(|m| (k.to_string(), m))
+        };
+        let floats = |k: &str| -> Result<Vec<f64>, (String, String)> {
+            parse_list(k)?
+                .into_iter()
+                .map(|x| x.ok_or_else(|| (k.to_string(), "null in a list of numbers".into())))
+                .collect()
+        };
+        if get("format")? != "vfield-bank" {
+            return Err(("format".into(), format!("`{}` is not a vfield bank", get("format")?)));
+        }
+        let version = parse_usize("format_version")?;
+        if version != FORMAT_VERSION as usize {
+            return Err((
+                "format_version".into(),
+                format!("version {version}; this build reads version {FORMAT_VERSION}"),
+            ));
+        }
+        let agg = get("aggregation")?;
+        let aggregation =
+            Aggregation::from_name(agg).ok_or_else(|| ("aggregation".to_string(), format!("unknown mode `{agg}`")))?;
+        let default_box: [f64; 3] = floats("default_box")?
+            .try_into()
+            .map_err(|v: Vec<f64>| ("default_box".to_string(), format!("{} numbers, expected [l, w, h]", v.len())))?;
+        let params = FieldParams {
+            t: parse("t")?,
+            default_box,
+            eps: parse("eps")?,
+            k: parse_usize("k")?,
+            aggregation,
+            ray_constraint: parse_bool("ray_constraint")?,
+            clamp: parse_bool("clamp")?,
+            box_margin: parse("box_margin")?,
+        };
+        let by_name = get("grouping")?;
+        let by = Self::group_by_from_name(by_name)
+            .ok_or_else(|| ("grouping".to_string(), format!("unknown grouping `{by_name}`")))?;
+        let edges = floats("bin_edges")?;
+        let seeds = get("seeds").and_then(|v| {
+            let t = v.trim().trim_start_matches('[').trim_end_matches(']');
+            t.split(',')
+                .filter(|x| !x.trim().is_empty())
+                .map(|x| x.trim().parse::<u64>().map_err(|e| ("seeds".to_string(), format!("`{x}`: {e}"))))
+                .collect::<Result<Vec<u64>, _>>()
+        })?;
+        let epochs = floats("epochs")?;
+        let l_adv = floats("final_l_adv")?;
+        let asr = parse_list("final_asr")?;
+        if [epochs.len(), l_adv.len(), asr.len()].iter().any(|&n| n != seeds.len()) {
+            return Err(("seeds".into(), "seeds, epochs, final_l_adv and final_asr differ in length".into()));
+        }
+        let stats = (0..seeds.len())
+            .map(|i| VariantStats {
+                seed: seeds[i],
+                epochs: epochs[i] as usize,
+                final_l_adv: l_adv[i],
+                final_asr: asr[i],
+            })
+            .collect();
+        Ok(Self {
+            params,
+            bins: Bins { by, edges },
+            variants: parse_usize("variants")?,
+            class: get("class")?.clone(),
+            min_points: parse_usize("min_points")?,
+            variant_kind: get("variant_kind")?.clone(),
+            detector: DetectorInfo {
+                config: get("detector_config")?.clone(),
+                weights_sha256: get("detector_sha256")?.clone(),
+            },
+            frames: parse_usize("frames")?,
+            stats,
+            learn_config: get("learn_config")?.clone(),
+        })
+    }
+}
+
+/// A JSON list of numbers (or `null`s), parsed with Rust's correctly rounded float parser.
+fn number_list(text: &str) -> Result<Vec<Option<f64>>, String> {
+    let t = text.trim();
+    let inner = t
+        .strip_prefix('[')
+        .and_then(|r| r.strip_suffix(']'))
+        .ok_or_else(|| format!("`{t}` is not a list of numbers"))?;
+    if inner.trim().is_empty() {
+        return Ok(Vec::new());
+    }
+    inner
+        .split(',')
+        .map(|x| match x.trim() {
+            "null" => Ok(None),
+            v => v.parse::<f64>().map(Some).map_err(|e| format!("`{v}` in `{t}`: {e}")),
+        })
+        .collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn metadata_reads_back_bit_for_bit() {
+        let mut m = BankMeta::new(FieldParams::default(), Bins::relative_rotation(12), 3, "Car");
+        m.stats = (0..3)
+            .map(|i| VariantStats {
+                seed: u64::MAX - i,
+                epochs: 4,
+                final_l_adv: 0.1 + i as f64 / 3.0,
+                final_asr: (i > 0).then_some(61.0 / 3.0),
+            })
+            .collect();
+        let strings: std::collections::HashMap<String, String> = m.to_strings().into_iter().collect();
+        assert_eq!(BankMeta::from_strings(&strings).unwrap(), m);
+        assert_eq!(number_list("[1, null, -2.5e-3]").unwrap(), vec![Some(1.0), None, Some(-0.0025)]);
+        assert!(number_list("1, 2").is_err());
+        let mut bad = strings.clone();
+        bad.insert("format_version".into(), "7".into());
+        assert_eq!(BankMeta::from_strings(&bad).unwrap_err().0, "format_version");
+    }
+}

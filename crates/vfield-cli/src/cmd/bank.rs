@@ -1,0 +1,138 @@
+//! `vfield bank inspect BANK` (shapes, metadata, per-group magnitudes and the share of vectors at the eps bound)
+//! and `vfield bank merge --out BANK SHARD...` (joins the shards of a sharded `vfield learn`).
+
+use std::path::PathBuf;
+
+use anyhow::{Context, Result};
+use vfield_bank::{FieldBank, Shard};
+
+/// Arguments of `vfield bank`.
+#[derive(Debug, clap::Args)]
+pub struct Args {
+    #[command(subcommand)]
+    pub command: Command,
+}
+
+/// The subcommands.
+#[derive(Debug, clap::Subcommand)]
+pub enum Command {
+    /// Print a bank's shapes, metadata and per-group magnitude statistics.
+    Inspect {
+        /// The bank file.
+        bank: PathBuf,
+        /// Print JSON instead of text.
+        #[arg(long)]
+        json: bool,
+    },
+    /// Join shard files into one bank (every variant exactly once).
+    Merge {
+        /// The bank to write.
+        #[arg(long)]
+        out: PathBuf,
+        /// The shard files.
+        #[arg(required = true)]
+        shards: Vec<PathBuf>,
+    },
+}
+
+/// Magnitudes of one group's fields (all variants).
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+pub struct GroupStats {
+    /// The group.
+    pub group: usize,
+    /// Mean `|v|_2`, metres.
+    pub mean_norm_m: f64,
+    /// Largest `|v|_inf`, metres.
+    pub max_abs_m: f64,
+    /// Share of vector components at the eps bound (within 0.1 %), percent.
+    pub at_bound_percent: f64,
+}
+
+/// Per-group statistics of a bank.
+#[must_use]
+pub fn group_stats(bank: &FieldBank) -> Vec<GroupStats> {
+    let eps = bank.meta().params.eps;
+    (0..bank.groups())
+        .map(|g| {
+            let (mut sum, mut max, mut at, mut n, mut comps) = (0.0f64, 0.0f64, 0usize, 0usize, 0usize);
+            for v in 0..bank.variants() {
+                for vec in &bank.fields()[g * bank.variants() + v].vectors {
+                    sum += vec.iter().map(|c| f64::from(*c).powi(2)).sum::<f64>().sqrt();
+                    n += 1;
+                    for c in vec {
+                        let a = f64::from(c.abs());
+                        max = max.max(a);
+                        at += usize::from(a >= eps * 0.999);
+                        comps += 1;
+                    }
+                }
+            }
+            GroupStats {
+                group: g,
+                mean_norm_m: sum / n.max(1) as f64,
+                max_abs_m: max,
+                at_bound_percent: 100.0 * at as f64 / comps.max(1) as f64,
+            }
+        })
+        .collect()
+}
+
+pub fn run(a: &Args) -> Result<()> {
+    match &a.command {
+        Command::Inspect { bank, json } => {
+            let b = FieldBank::load(bank)?;
+            let stats = group_stats(&b);
+            let meta = b.meta().to_strings();
+            if *json {
+                let v = serde_json::json!({
+                    "fields": [b.groups(), b.variants(), b.lattice().len(), 3],
+                    "roots": [b.lattice().len(), 3],
+                    "metadata": meta,
+                    "groups": stats,
+                });
+                println!("{}", serde_json::to_string_pretty(&v)?);
+                return Ok(());
+            }
+            println!("{}", bank.display());
+            println!(
+                "  fields  f32 [{}, {}, {}, 3]  (G groups, N variants, R roots)",
+                b.groups(),
+                b.variants(),
+                b.lattice().len()
+            );
+            println!("  roots   f32 [{}, 3]  lattice {:?}", b.lattice().len(), b.lattice().dims());
+            for (k, v) in &meta {
+                if k != "learn_config" {
+                    println!("  {k:<16} {v}");
+                }
+            }
+            println!("  group  mean |v|_2   max |v|_inf   at eps bound");
+            for s in &stats {
+                println!(
+                    "  {:5}  {:8.1} cm  {:9.1} cm  {:10.1} %",
+                    s.group,
+                    100.0 * s.mean_norm_m,
+                    100.0 * s.max_abs_m,
+                    s.at_bound_percent
+                );
+            }
+            Ok(())
+        }
+        Command::Merge { out, shards } => {
+            let loaded: Vec<(PathBuf, Shard)> = shards
+                .iter()
+                .map(|p| Ok((p.clone(), Shard::load(p).with_context(|| format!("reading shard {}", p.display()))?)))
+                .collect::<Result<_>>()?;
+            let bank = vfield_bank::merge(&loaded)?;
+            bank.save(out)?;
+            println!(
+                "merged {} shards into a bank of {} x {} fields: {}",
+                loaded.len(),
+                bank.groups(),
+                bank.variants(),
+                out.display()
+            );
+            Ok(())
+        }
+    }
+}

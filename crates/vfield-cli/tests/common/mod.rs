@@ -1,0 +1,28 @@
+//! What the end-to-end tests of the `vfield` binary share: running it, and the tiny detector profile set up for a
+//! few simulated frames.
+#![allow(dead_code, clippy::unwrap_used, clippy::expect_used)]
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+/// Runs `vfield ARGS`, asserts that it succeeded, and returns its stdout and stderr together.
+pub fn vfield(args: &[&str]) -> String {
+    let out = Command::new(env!("CARGO_BIN_EXE_vfield")).args(args).output().unwrap();
+    let text = format!("{}{}", String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr));
+    assert!(out.status.success(), "vfield {args:?} failed:\n{text}");
+    text
+}
+
+/// The tiny profile with `epochs` epochs and the simulator's train / val splits, written to `dir/tiny.toml`.
+pub fn tiny_config(dir: &Path, epochs: usize) -> PathBuf {
+    let cfg = dir.join("tiny.toml");
+    let text = std::fs::read_to_string(
+        Path::new(env!("CARGO_MANIFEST_DIR")).join("../vfield-detect/configs/pointpillars_tiny.toml"),
+    )
+    .unwrap()
+    .replace("epochs = 30", &format!("epochs = {epochs}"))
+    .replace("train_split = \"\"", "train_split = \"train\"")
+    .replace("val_split = \"\"", "val_split = \"val\"");
+    std::fs::write(&cfg, text).unwrap();
+    cfg
+}

@@ -1,0 +1,152 @@
+//! `vfield learn`, `vfield bank` and `vfield attack` through the built binary on a few simulator frames and the
+//! tiny detector: a bank that `bank inspect` reads, shards that `bank merge` joins into the unsharded bank's bytes,
+//! and an attack whose predictions and manifest are written. With `VFIELD_SLURM=1`, the same shards are learned as
+//! a real Slurm array job on a one-node cluster (`scripts/slurm-local.sh`).
+#![allow(clippy::unwrap_used, clippy::expect_used)]
+
+mod common;
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+use common::{tiny_config, vfield};
+
+fn s(p: &Path) -> &str {
+    p.to_str().unwrap()
+}
+
+/// A simulated dataset and a tiny detector trained on it for two epochs; a learning config small enough for a
+/// test (4 groups, 2 variants, 1 epoch; every proposal counts, as an undertrained detector scores low).
+struct Setup {
+    _tmp: tempfile::TempDir,
+    dir: PathBuf,
+    data: PathBuf,
+    run: PathBuf,
+    learn_cfg: PathBuf,
+}
+
+fn setup() -> Setup {
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = tmp.path().to_path_buf();
+    let data = dir.join("data");
+    let run = dir.join("run");
+    vfield(&["sim", "kitti", "--frames", "6", "--seed", "5", "--out", s(&data)]);
+    let cfg = tiny_config(&dir, 2);
+    vfield(&["train", "--config", s(&cfg), "--data", s(&data), "--out", s(&run), "--quiet"]);
+    let learn_cfg = dir.join("learn.toml");
+    std::fs::write(
+        &learn_cfg,
+        "name = \"test\"\n[grouping]\ngroups = 4\n[learn]\nvariants = 2\nepochs = 1\nbatch_size = 2\nmin_score = 0.0\n",
+    )
+    .unwrap();
+    Setup { _tmp: tmp, dir, data, run, learn_cfg }
+}
+
+fn learn(st: &Setup, out: &Path, extra: &[&str]) -> String {
+    let mut args = vec!["learn", "--run", s(&st.run), "--data", s(&st.data), "--out", s(out)];
+    args.extend(["--config", s(&st.learn_cfg), "--quiet"]);
+    args.extend(extra);
+    vfield(&args)
+}
+
+#[test]
+fn learn_inspect_shard_merge_attack() {
+    let st = setup();
+    let bank = st.dir.join("bank.safetensors");
+    let out = learn(&st, &bank, &[]);
+    assert!(out.contains("bank of 4 x 2 fields"), "{out}");
+    assert!(out.contains("variant 1: 1 epochs"), "{out}");
+    let inspect = vfield(&["bank", "inspect", s(&bank)]);
+    assert!(inspect.contains("fields  f32 [4, 2, 1656, 3]"), "{inspect}");
+    assert!(inspect.contains("detector_config  tiny"), "{inspect}");
+    let json: serde_json::Value = serde_json::from_str(&vfield(&["bank", "inspect", "--json", s(&bank)])).unwrap();
+    assert_eq!(json["groups"].as_array().unwrap().len(), 4);
+
+    // Two shards, merged: the unsharded bank, byte for byte.
+    let sharded = st.dir.join("sharded.safetensors");
+    let mut shards = Vec::new();
+    for i in 0..2 {
+        let spec = format!("{i}/2");
+        let out = learn(&st, &sharded, &["--shard", &spec]);
+        assert!(out.contains(&format!("shard {spec}")), "{out}");
+        shards.push(st.dir.join(format!("sharded.shard-{i}-of-2.safetensors")));
+    }
+    let merged = st.dir.join("merged.safetensors");
+    let mut args = vec!["bank", "merge", "--out", s(&merged)];
+    args.extend(shards.iter().map(|p| s(p)));
+    vfield(&args);
+    assert_eq!(std::fs::read(&merged).unwrap(), std::fs::read(&bank).unwrap());
+    // A missing shard is an error that says which variant is missing.
+    let bad = Command::new(env!("CARGO_BIN_EXE_vfield"))
+        .args(["bank", "merge", "--out", s(&st.dir.join("bad.safetensors")), s(&shards[0])])
+        .output()
+        .unwrap();
+    assert!(!bad.status.success());
+    assert!(String::from_utf8_lossy(&bad.stderr).contains("variant 1 is in no shard"));
+
+    // The attack writes one result file per frame of the split and says which object got which field.
+    let attacked = st.dir.join("attacked");
+    let out =
+        vfield(&["attack", "--run", s(&st.run), "--bank", s(&bank), "--data", s(&st.data), "--out", s(&attacked)]);
+    assert!(out.contains("ASR = "), "{out}");
+    let manifest: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(attacked.join("manifest.json")).unwrap()).unwrap();
+    let val = std::fs::read_to_string(st.data.join("ImageSets/val.txt")).unwrap();
+    assert_eq!(manifest["frames"].as_array().unwrap().len(), val.lines().count());
+    assert_eq!(std::fs::read_dir(&attacked).unwrap().count(), val.lines().count() + 1);
+}
+
+/// The shards as a Slurm array job (`sbatch --array=0-1 --wait`), each task finding its shard in
+/// `SLURM_ARRAY_TASK_ID` / `SLURM_ARRAY_TASK_COUNT`; merged, the bank of an unsharded run.
+#[test]
+fn slurm_array_job_learns_the_same_bank() {
+    if std::env::var_os("VFIELD_SLURM").is_none() {
+        println!(
+            "skipped: set VFIELD_SLURM=1 to start a one-node Slurm cluster (scripts/slurm-local.sh) and test a real array job"
+        );
+        return;
+    }
+    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("../..");
+    let up = Command::new("bash").arg(root.join("scripts/slurm-local.sh")).output().unwrap();
+    assert!(up.status.success(), "slurm-local.sh: {}", String::from_utf8_lossy(&up.stderr));
+    let st = setup();
+    let bank = st.dir.join("bank.safetensors");
+    learn(&st, &bank, &[]);
+    let out = st.dir.join("slurm.safetensors");
+    let script = st.dir.join("learn.sbatch");
+    std::fs::write(
+        &script,
+        format!(
+            "#!/bin/bash\n#SBATCH --job-name=vfield-learn\n#SBATCH --output={}/slurm-%A_%a.out\n{} learn --run {} --data {} --out {} --config {} --quiet\n",
+            s(&st.dir),
+            env!("CARGO_BIN_EXE_vfield"),
+            s(&st.run),
+            s(&st.data),
+            s(&out),
+            s(&st.learn_cfg)
+        ),
+    )
+    .unwrap();
+    let sb = Command::new("sbatch").args(["--array=0-1", "--wait", s(&script)]).output().unwrap();
+    let logs: String = (0..2)
+        .filter_map(|i| {
+            std::fs::read_dir(&st.dir).ok()?.filter_map(Result::ok).find(|e| {
+                e.file_name().to_string_lossy().starts_with("slurm-")
+                    && e.file_name().to_string_lossy().ends_with(&format!("_{i}.out"))
+            })
+        })
+        .map(|e| std::fs::read_to_string(e.path()).unwrap_or_default())
+        .collect();
+    assert!(
+        sb.status.success(),
+        "sbatch: {}{}\n{logs}",
+        String::from_utf8_lossy(&sb.stdout),
+        String::from_utf8_lossy(&sb.stderr)
+    );
+    let merged = st.dir.join("merged.safetensors");
+    let shards: Vec<PathBuf> = (0..2).map(|i| st.dir.join(format!("slurm.shard-{i}-of-2.safetensors"))).collect();
+    let mut args = vec!["bank", "merge", "--out", s(&merged)];
+    args.extend(shards.iter().map(|p| s(p)));
+    vfield(&args);
+    assert_eq!(std::fs::read(&merged).unwrap(), std::fs::read(&bank).unwrap(), "{logs}");
+}

@@ -1,0 +1,74 @@
+//! One field-learning step against the detector's own train step, side by side on the same frame (the synthetic
+//! KITTI-like bench frame of vfield-detect's benches: ~20k points, 12 cars), per profile. The field step: the
+//! cars deformed by their groups' fields (G = 12), the frozen detector's forward, `L_adv` (every proposal counts,
+//! as the bench detector is untrained), back-propagation to the displacements only, the fields' gradients through
+//! the plans, Adam and the projection. The train step: forward, loss, backward to every weight, AdamW.
+//! `VFIELD_BENCH_PROFILES=small,kitti` picks the profiles (default `small,kitti`).
+#![allow(clippy::unwrap_used, clippy::expect_used)]
+
+#[path = "../../vfield-detect/benches/common/mod.rs"]
+mod common;
+
+use burn::optim::GradientsParams;
+use burn::prelude::*;
+use common::{frame, keep_freed_memory};
+use criterion::{Criterion, criterion_group, criterion_main};
+use vfield_core::adam::{AdamConfig, AdamState};
+use vfield_core::learn::{field_step, initial_fields};
+use vfield_core::loss::AdvLossSpec;
+use vfield_core::scenes::plan_scenes;
+use vfield_detect::targets::GtBox;
+use vfield_detect::{Config, Frozen, PointBatch, PointPillars};
+use vfield_geom::{Bins, FieldIndex, FieldParams};
+
+fn bench(c: &mut Criterion) {
+    keep_freed_memory();
+    let profiles = std::env::var("VFIELD_BENCH_PROFILES").unwrap_or_else(|_| "small,kitti".into());
+    let mut group = c.benchmark_group("learn_step");
+    group.sample_size(10);
+    for profile in profiles.split(',') {
+        let cfg = Config::builtin(profile).unwrap();
+        let device = Device::flex().autodiff();
+        device.seed(0);
+        let mut model = PointPillars::new(&cfg.model, &device).unwrap();
+        let s = frame(&cfg, 1);
+        let frames = vec![s.points.clone()];
+
+        let frozen = Frozen::new(model.clone());
+        let params = FieldParams::default();
+        let index = FieldIndex::new(&params).unwrap();
+        let bins = Bins::relative_rotation(12);
+        let origin = nalgebra::Point3::origin();
+        let scenes = plan_scenes(std::slice::from_ref(&s), &index, &params, &bins, 0, 5, &origin);
+        let batch: Vec<_> = scenes.iter().collect();
+        let mut fields = initial_fields(&index, 12, 0.01, 7);
+        let mut adam: Vec<AdamState> = (0..12).map(|_| AdamState::new(index.lattice().len())).collect();
+        let spec = AdvLossSpec { min_score: 0.0, class: 0 };
+        let adam_cfg = AdamConfig::default();
+        eprintln!("{profile}: {} points, {} cars deformed in {} groups", s.points.len(), scenes[0].targets.len(), {
+            let mut g: Vec<usize> = scenes[0].targets.iter().map(|t| t.group).collect();
+            g.sort_unstable();
+            g.dedup();
+            g.len()
+        });
+        group.bench_function(format!("{profile}/field step (forward, backward to displacements, vjp, adam)"), |b| {
+            b.iter(|| field_step(&frozen, &batch, &mut fields, &mut adam, &spec, &adam_cfg, params.eps).unwrap());
+        });
+
+        let mut optim = burn::optim::AdamWConfig::new().init();
+        let gt: Vec<Vec<GtBox>> = vec![s.boxes.iter().map(|b| GtBox::from_box3(b, 0)).collect()];
+        let targets = model.targets(&gt);
+        group.bench_function(format!("{profile}/detector train step (forward, backward, adamw)"), |b| {
+            b.iter(|| {
+                let (out, _) = model.forward_raw(&PointBatch { frames: &frames, training: true }, None).unwrap();
+                let loss = model.loss(&out, &targets).total;
+                let grads = GradientsParams::from_grads(loss.backward(), &model);
+                model = optim.step(1e-4, model.clone(), grads);
+            });
+        });
+    }
+    group.finish();
+}
+
+criterion_group!(benches, bench);
+criterion_main!(benches);

@@ -1,0 +1,158 @@
+//! Learning fields end to end on the tiny profile (synthetic scenes, no data on disk): the loss falls, every
+//! vector stays within eps, the same seed gives the same bank bytes, two shards merge into the unsharded bank
+//! byte for byte, and a learner killed with SIGKILL resumes from its last epoch and ends with the bank an
+//! uninterrupted run writes.
+#![allow(clippy::unwrap_used, clippy::expect_used)]
+
+#[path = "../../vfield-detect/tests/common/mod.rs"]
+mod common;
+
+use std::path::Path;
+use std::time::Duration;
+
+use burn::prelude::*;
+use vfield_bank::ShardSpec;
+use vfield_core::learn::{LearnOptions, Quiet, learn};
+use vfield_detect::{Config as DetectConfig, Frozen, PointPillars, Sample};
+
+/// The tiny profile, untrained (seeded): its proposals all score about 0.01, so the test counts every proposal
+/// (`min_score = 0`); the loss then pushes the scores near the objects further down.
+fn detector() -> Frozen<PointPillars> {
+    let cfg = DetectConfig::builtin("tiny").unwrap();
+    let device = Device::flex().autodiff();
+    device.seed(1);
+    Frozen::new(PointPillars::new(&cfg.model, &device).unwrap())
+}
+
+fn config(epochs: usize) -> vfield_core::Config {
+    let text = format!(
+        "[grouping]\ngroups = 4\n[learn]\nvariants = 3\nepochs = {epochs}\nbatch_size = 2\nmin_score = 0.0\nmin_points = 5\nval_every = 0\n"
+    );
+    vfield_core::Config::from_toml_str(&text, Path::new("test.toml")).unwrap()
+}
+
+fn frames() -> Vec<Sample> {
+    (0..6).map(|i| common::scene(&format!("{i:06}"), 3, 40 + i)).collect()
+}
+
+fn options(dir: &Path, shard: ShardSpec) -> LearnOptions {
+    LearnOptions {
+        run_dir: dir.to_path_buf(),
+        shard,
+        detector: vfield_bank::DetectorInfo { config: "tiny".into(), weights_sha256: "seed-1".into() },
+        origin: nalgebra::Point3::origin(),
+        stop_after_epochs: None,
+    }
+}
+
+fn bank_bytes(dir: &Path, epochs: usize) -> Vec<u8> {
+    let out = learn(
+        &detector(),
+        &frames(),
+        &[],
+        &config(epochs),
+        Path::new("test.toml"),
+        &options(dir, ShardSpec::ALL),
+        &mut Quiet,
+    )
+    .unwrap();
+    out.bank().unwrap().to_bytes()
+}
+
+#[test]
+fn learning_lowers_the_loss_keeps_eps_and_is_deterministic() {
+    let dir = tempfile::tempdir().unwrap();
+    let cfg = config(4);
+    let out = learn(
+        &detector(),
+        &frames(),
+        &[],
+        &cfg,
+        Path::new("test.toml"),
+        &options(dir.path(), ShardSpec::ALL),
+        &mut Quiet,
+    )
+    .unwrap();
+    assert_eq!(out.variants.len(), 3);
+    for v in &out.variants {
+        let first = v.history.first().unwrap().l_adv;
+        let last = v.history.last().unwrap().l_adv;
+        assert!(v.history.iter().all(|r| r.objects > 0 && r.proposals > 0));
+        assert!(last < first, "variant {}: L_adv {first} -> {last}", v.variant);
+    }
+    let bank = out.bank().unwrap();
+    assert_eq!((bank.groups(), bank.variants()), (4, 3));
+    assert!(bank.fields().iter().all(|f| f.linf_norm() <= 0.3 + 1e-6));
+    // The fields moved away from their +-1 cm start.
+    assert!(bank.fields().iter().any(|f| f.linf_norm() > 0.05), "the fields did not learn");
+    // Variants differ (own seeds, own orders).
+    assert_ne!(bank.fields()[0], bank.fields()[1]);
+    // Same seed, same bytes (a fresh directory: nothing resumed).
+    let again = tempfile::tempdir().unwrap();
+    assert_eq!(bank_bytes(again.path(), 4), bank.to_bytes());
+    // The finished run's checkpoints are final: learning again in the same directory changes nothing.
+    assert_eq!(bank_bytes(dir.path(), 4), bank.to_bytes());
+}
+
+#[test]
+fn shards_merge_into_the_unsharded_bank() {
+    let whole = tempfile::tempdir().unwrap();
+    let expected = bank_bytes(whole.path(), 2);
+    let mut shards = Vec::new();
+    let dirs = [tempfile::tempdir().unwrap(), tempfile::tempdir().unwrap()];
+    for (i, dir) in dirs.iter().enumerate() {
+        let spec = ShardSpec::new(i, 2).unwrap();
+        let out = learn(
+            &detector(),
+            &frames(),
+            &[],
+            &config(2),
+            Path::new("test.toml"),
+            &options(dir.path(), spec),
+            &mut Quiet,
+        )
+        .unwrap();
+        let path = dir.path().join("shard.safetensors");
+        out.shard().save(&path).unwrap();
+        // A retried task writes the same bytes.
+        let again = std::fs::read(&path).unwrap();
+        out.shard().save(&path).unwrap();
+        assert_eq!(std::fs::read(&path).unwrap(), again);
+        shards.push((path.clone(), vfield_bank::Shard::load(&path).unwrap()));
+    }
+    assert_eq!(vfield_bank::merge(&shards).unwrap().to_bytes(), expected);
+}
+
+/// The child: learns into the directory named by the environment until killed.
+#[test]
+fn child_learner() {
+    let Ok(dir) = std::env::var("VFIELD_CORE_LEARN_CHILD") else { return };
+    let _ = bank_bytes(Path::new(&dir), 6);
+}
+
+fn epochs_checkpointed(dir: &Path) -> usize {
+    (0..3).filter(|n| dir.join(format!("variant_{n:02}.ckpt")).exists()).count()
+}
+
+#[test]
+fn kill_9_then_resume_gives_the_same_bank() {
+    let killed = tempfile::tempdir().unwrap();
+    // Killed once the second variant has checkpointed an epoch: mid-run, with a finished variant behind it.
+    common::kill_when("child_learner", "VFIELD_CORE_LEARN_CHILD", killed.path(), Duration::from_secs(300), |d| {
+        epochs_checkpointed(d) >= 2
+    });
+    let resumed = bank_bytes(killed.path(), 6);
+    let clean = tempfile::tempdir().unwrap();
+    assert_eq!(resumed, bank_bytes(clean.path(), 6), "the resumed run ends with the uninterrupted run's bank");
+    // A checkpoint of another configuration is refused, not silently mixed in.
+    let other = learn(
+        &detector(),
+        &frames(),
+        &[],
+        &config(5),
+        Path::new("test.toml"),
+        &options(killed.path(), ShardSpec::ALL),
+        &mut Quiet,
+    );
+    assert!(other.unwrap_err().to_string().contains("another configuration"), "a foreign checkpoint is refused");
+}

@@ -1,0 +1,56 @@
+//! Backends by name (`--device flex|wgpu|cpu`): which burn device a name means in this build, never
+//! `Device::default()` (which prefers wgpu when it is compiled in).
+
+use burn::prelude::*;
+
+/// A backend name this build does not have.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[error("unknown or not compiled-in backend `{name}` (this build has: {available})")]
+pub struct UnknownDevice {
+    /// The name asked for.
+    pub name: String,
+    /// The backends compiled in, comma-separated.
+    pub available: String,
+}
+
+/// The backend names this build has.
+#[must_use]
+pub fn available() -> Vec<&'static str> {
+    let mut v = vec!["flex"];
+    if cfg!(feature = "wgpu") {
+        v.push("wgpu");
+    }
+    if cfg!(feature = "cpu") {
+        v.push("cpu");
+    }
+    v
+}
+
+/// The (non-autodiff) device of a backend name: `flex` always; `wgpu` with the `wgpu` feature; `cpu` (burn's
+/// CubeCL/LLVM CPU backend) with the `cpu` feature.
+///
+/// # Errors
+/// [`UnknownDevice`] naming the backends this build has.
+pub fn device_by_name(name: &str) -> Result<Device, UnknownDevice> {
+    match name {
+        "flex" => Ok(Device::flex()),
+        #[cfg(feature = "wgpu")]
+        "wgpu" => Ok(Device::wgpu(burn::prelude::DeviceKind::DefaultDevice)),
+        #[cfg(feature = "cpu")]
+        "cpu" => Ok(Device::cpu()),
+        other => Err(UnknownDevice { name: other.to_string(), available: available().join(", ") }),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn names_map_to_devices_or_a_typed_error() {
+        assert!(device_by_name("flex").is_ok());
+        let e = device_by_name("tpu").unwrap_err();
+        assert_eq!(e.name, "tpu");
+        assert!(e.to_string().contains("this build has: flex"), "{e}");
+    }
+}
