@@ -97,7 +97,8 @@ fn tables(seeds: u64) -> Vec<(&'static str, Vec<Case>)> {
 /// The final ASR a bank file records (its `final_asr` metadata, first variant).
 fn asr_of(vf: &Vfield, bank: &Path) -> Result<Option<f64>> {
     let out = vf.output(&["bank", "inspect", "--json", &bank.to_string_lossy()])?;
-    let json: serde_json::Value = serde_json::from_str(&out).with_context(|| format!("bank inspect {}", bank.display()))?;
+    let json: serde_json::Value =
+        serde_json::from_str(&out).with_context(|| format!("bank inspect {}", bank.display()))?;
     let text = json["metadata"]["final_asr"].as_str().unwrap_or("[]");
     let list: serde_json::Value = serde_json::from_str(text).unwrap_or(serde_json::Value::Null);
     Ok(list.get(0).and_then(serde_json::Value::as_f64))
@@ -124,7 +125,9 @@ pub fn field_study(extra: &[String]) -> Result<()> {
             "--epochs" => epochs = val()?.parse().context("--epochs")?,
             "--seeds" => seeds = val()?.parse().context("--seeds")?,
             "--only" => only = Some(val()?.clone()),
-            other => bail!("unknown field-study option `{other}` (--run RUN --data DIR [--out DIR] [--epochs N] [--seeds K] [--only table5|table10|table7])"),
+            other => bail!(
+                "unknown field-study option `{other}` (--run RUN --data DIR [--out DIR] [--epochs N] [--seeds K] [--only table5|table10|table7])"
+            ),
         }
     }
     let (Some(run), Some(data)) = (run, data) else {
@@ -150,7 +153,18 @@ pub fn field_study(extra: &[String]) -> Result<()> {
                 std::fs::write(&cfg, case.toml(epochs)).with_context(|| format!("writing {}", cfg.display()))?;
                 vf.run(
                     &format!("{table}: {name}"),
-                    &["learn", "--run", &s(&run), "--data", &s(&data), "--out", &s(&bank), "--config", &s(&cfg), "--quiet"],
+                    &[
+                        "learn",
+                        "--run",
+                        &s(&run),
+                        "--data",
+                        &s(&data),
+                        "--out",
+                        &s(&bank),
+                        "--config",
+                        &s(&cfg),
+                        "--quiet",
+                    ],
                 )?;
             }
             let asr = asr_of(&vf, &bank)?;
@@ -177,7 +191,10 @@ fn report(results: &BTreeMap<String, (Case, Option<f64>, f64)>, seeds: u64, epoc
     let cell = |c: &Case| find(c).map_or("-".to_string(), |a| format!("{a:.1}"));
     let mut s = String::new();
     let _ = writeln!(s, "# Field study ({epochs} epochs per field, one variant per run, ASR % on the val split)\n");
-    let _ = writeln!(s, "## Table 5: constraints (G = 12, inverse-distance k = 2, clamp on; mean +- sd over {seeds} seeds)\n");
+    let _ = writeln!(
+        s,
+        "## Table 5: constraints (G = 12, inverse-distance k = 2, clamp on; mean +- sd over {seeds} seeds)\n"
+    );
     let _ = writeln!(s, "| variant | ASR | per seed |\n|---|---:|---|");
     for variant in ["no-learn", "unleash", "ray", "full"] {
         let v: Vec<f64> = (0..seeds).filter_map(|seed| find(&Case { variant, ..Case::base(seed) })).collect();
@@ -186,7 +203,17 @@ fn report(results: &BTreeMap<String, (Case, Option<f64>, f64)>, seeds: u64, epoc
         let _ = writeln!(s, "| {variant} | {m:.1} +- {sd:.1} | {} |", per.join(", "));
     }
     let _ = writeln!(s, "\n## Table 10: aggregation x k (seed 0)\n");
-    let heads = [("nearest", 1), ("sum", 2), ("sum", 3), ("average", 2), ("average", 3), ("distance-literal", 2), ("distance-literal", 3), ("inverse-distance", 2), ("inverse-distance", 3)];
+    let heads = [
+        ("nearest", 1),
+        ("sum", 2),
+        ("sum", 3),
+        ("average", 2),
+        ("average", 3),
+        ("distance-literal", 2),
+        ("distance-literal", 3),
+        ("inverse-distance", 2),
+        ("inverse-distance", 3),
+    ];
     let _ = writeln!(
         s,
         "| G | clamp | {} |\n|---|---|{}",
@@ -195,8 +222,10 @@ fn report(results: &BTreeMap<String, (Case, Option<f64>, f64)>, seeds: u64, epoc
     );
     for groups in [1, 12] {
         for clamp in [true, false] {
-            let cells: Vec<String> =
-                heads.iter().map(|&(aggregation, k)| cell(&Case { aggregation, k, groups, clamp, ..Case::base(0) })).collect();
+            let cells: Vec<String> = heads
+                .iter()
+                .map(|&(aggregation, k)| cell(&Case { aggregation, k, groups, clamp, ..Case::base(0) }))
+                .collect();
             let _ = writeln!(s, "| {groups} | {} | {} |", if clamp { "on" } else { "off" }, cells.join(" | "));
         }
     }
@@ -204,7 +233,8 @@ fn report(results: &BTreeMap<String, (Case, Option<f64>, f64)>, seeds: u64, epoc
     let _ = writeln!(s, "| bins | clamp | G = 1 | G = 4 | G = 12 | G = 24 |\n|---|---|---:|---:|---:|---:|");
     for offset in [0.0, 0.5] {
         for clamp in [true, false] {
-            let cells: Vec<String> = [1, 4, 12, 24].iter().map(|&groups| cell(&Case { groups, clamp, offset, ..Case::base(0) })).collect();
+            let cells: Vec<String> =
+                [1, 4, 12, 24].iter().map(|&groups| cell(&Case { groups, clamp, offset, ..Case::base(0) })).collect();
             let bins = if offset == 0.0 { "as today" } else { "shifted 1/2" };
             let _ = writeln!(s, "| {bins} | {} | {} |", if clamp { "on" } else { "off" }, cells.join(" | "));
         }

@@ -6,6 +6,8 @@ use std::process::Command;
 
 use anyhow::{Context, Result, bail};
 
+mod fields;
+
 const USAGE: &str = "\
 usage: cargo xtask <task>
 
@@ -18,6 +20,10 @@ tasks:
             the small profile for up to 40 epochs in at most 20 minutes (fewer epochs when they would not fit:
             the schedule is shortened, not cut), predict and evaluate Car on the whole val split
             (docs/BENCHMARKS.md); --out DIR (default target/learning-check), --epochs N (default 40)
+  field-study
+            the field measurements of docs/BENCHMARKS.md (Table 5 variants x seeds, supp. Table 10 aggregation x k,
+            Table 7 G, each with the clamp on and off and shifted bins) against a trained detector:
+            --run RUN --data DIR [--out DIR] [--epochs N] [--seeds K] [--only table5|table10|table7]
 ";
 
 fn main() -> Result<()> {
@@ -26,6 +32,7 @@ fn main() -> Result<()> {
         Some("ci") => ci(),
         Some("demo") => demo(&args[1..]),
         Some("learning-check") => learning_check(&args[1..]),
+        Some("field-study") => fields::field_study(&args[1..]),
         Some("-h" | "--help" | "help") | None => {
             print!("{USAGE}");
             Ok(())
@@ -37,7 +44,7 @@ fn main() -> Result<()> {
 /// The workspace root: the parent of xtask's manifest directory as `cargo run` passes it at run time, else as it was
 /// at build time. With a target directory shared between checkouts (`.ci/run`'s cache), cargo may reuse an xtask
 /// binary built in another checkout, whose build-time path would make it act on that other tree.
-fn root() -> Result<PathBuf> {
+pub(crate) fn root() -> Result<PathBuf> {
     root_of(std::env::var_os("CARGO_MANIFEST_DIR").map(PathBuf::from))
 }
 
@@ -121,20 +128,29 @@ fn vulkan_icd() -> Option<PathBuf> {
 }
 
 /// The release `vfield` binary, built on demand, run from the repository root.
-struct Vfield {
+pub(crate) struct Vfield {
     root: PathBuf,
     bin: PathBuf,
 }
 
 impl Vfield {
-    fn build(root: &Path) -> Result<Self> {
+    pub(crate) fn build(root: &Path) -> Result<Self> {
         run("build the vfield binary", cargo(root).args(["build", "--release", "-q", "-p", "vfield-cli"]))?;
         let target = std::env::var_os("CARGO_TARGET_DIR").map_or_else(|| root.join("target"), PathBuf::from);
         Ok(Self { root: root.to_path_buf(), bin: target.join("release/vfield") })
     }
 
-    fn run(&self, step: &str, args: &[&str]) -> Result<()> {
+    pub(crate) fn run(&self, step: &str, args: &[&str]) -> Result<()> {
         run(step, Command::new(&self.bin).current_dir(&self.root).args(args))
+    }
+
+    /// Runs `vfield ARGS` and returns its stdout.
+    pub(crate) fn output(&self, args: &[&str]) -> Result<String> {
+        let out = Command::new(&self.bin).current_dir(&self.root).args(args).output()?;
+        if !out.status.success() {
+            bail!("vfield {args:?} failed: {}", String::from_utf8_lossy(&out.stderr));
+        }
+        Ok(String::from_utf8_lossy(&out.stdout).into_owned())
     }
 
     /// Predicts the val split of `data` with the run in `run_dir` into `pred`, then evaluates Car with the devkit's

@@ -1,11 +1,12 @@
-//! `vfield inspect PATH [--json]`: detects the dataset layout, loads every frame and prints what it holds and
-//! every problem found; exits non-zero when a file failed to parse. The work is `crashd_io::inspect`.
+//! `vfield inspect PATH... [--json]`: detects the dataset layout, loads every frame and prints what it holds and
+//! every problem found; exits non-zero when a file failed to parse. Several paths are the roots of one CrashD set
+//! (its two downloads). The work is `crashd_io::inspect`.
 
 use std::path::PathBuf;
 
 use anyhow::{Context, Result, bail};
 use crashd_io::inspect::{InspectReport, inspect};
-use crashd_io::layout::open_any;
+use crashd_io::layout::open_roots;
 
 /// Frames above which a progress bar is drawn (text mode only).
 const PROGRESS_MIN_FRAMES: usize = 200;
@@ -13,8 +14,10 @@ const PROGRESS_MIN_FRAMES: usize = 200;
 /// Arguments of `vfield inspect`.
 #[derive(Debug, clap::Args)]
 pub struct Args {
-    /// Dataset folder: a KITTI root (or its `training/`), a CrashD root or class folder, a Waymo KITTI-format root.
-    pub path: PathBuf,
+    /// Dataset folder: a KITTI root (or its `training/`), a CrashD root or class folder, a Waymo KITTI-format root;
+    /// several CrashD roots (the undamaged and the damaged download) are read as one set.
+    #[arg(required = true)]
+    pub paths: Vec<PathBuf>,
     /// Print one JSON object instead of text.
     #[arg(long)]
     pub json: bool,
@@ -25,7 +28,8 @@ pub struct Args {
 /// # Errors
 /// When the folder matches no layout, or when any file failed to parse (after printing the report).
 pub fn run(args: &Args) -> Result<()> {
-    let opened = open_any(&args.path).with_context(|| format!("cannot open {}", args.path.display()))?;
+    let shown: Vec<String> = args.paths.iter().map(|p| p.display().to_string()).collect();
+    let opened = open_roots(&args.paths).with_context(|| format!("cannot open {}", shown.join(", ")))?;
     let n = opened.source.len();
     let bar = (!args.json && n >= PROGRESS_MIN_FRAMES).then(|| {
         let pb = indicatif::ProgressBar::new(n as u64);
@@ -46,7 +50,7 @@ pub fn run(args: &Args) -> Result<()> {
     if args.json {
         println!("{}", serde_json::to_string(&report)?);
     } else {
-        print!("{}", text(&report, &args.path));
+        print!("{}", text(&report, &shown.join(", ")));
     }
     if !report.problems.is_empty() {
         let files: Vec<&str> = report.problems.iter().map(|p| p.file.as_str()).collect();
@@ -55,10 +59,10 @@ pub fn run(args: &Args) -> Result<()> {
     Ok(())
 }
 
-fn text(r: &InspectReport, path: &std::path::Path) -> String {
+fn text(r: &InspectReport, path: &str) -> String {
     use std::fmt::Write as _;
     let mut s = String::new();
-    let _ = writeln!(s, "layout: {} ({})", r.layout.name(), path.display());
+    let _ = writeln!(s, "layout: {} ({path})", r.layout.name());
     let _ = writeln!(s, "frames: {} loaded, {} file(s) failed", r.frames.len(), r.problems.len());
     if let Some((lo, med, hi)) = r.points_stats() {
         let _ = writeln!(s, "points per frame: min {lo} / median {med} / max {hi}");
@@ -67,6 +71,9 @@ fn text(r: &InspectReport, path: &std::path::Path) -> String {
     let classes: Vec<String> = per_class.iter().map(|(k, n)| format!("{k} {n}")).collect();
     let _ =
         writeln!(s, "objects per class: {}", if classes.is_empty() { "none".to_string() } else { classes.join(", ") });
+    if let Some(t) = &r.crashd_totals {
+        let _ = writeln!(s, "{}", t.summary());
+    }
     if !r.categories.is_empty() {
         let _ = writeln!(s, "crashd categories:");
         let _ = writeln!(s, "  {:<28} {:<14} {:>7} {:>6} {:>9}", "folder", "group", "frames", "cars", "with twin");

@@ -34,6 +34,9 @@ pub fn run(a: &Args) -> Result<()> {
     for p in &opened.problems {
         eprintln!("warning: {p}");
     }
+    for w in &opened.warnings {
+        eprintln!("warning: {}: {}", w.frame, w.warning);
+    }
     let name = a.data.display().to_string();
     let r = predict_source(&a.run, &*opened.source, &name, &a.out, &device)
         .with_context(|| format!("predicting {} with {}", a.data.display(), a.run.display()))?;

@@ -55,6 +55,9 @@ pub fn load_split(data: &Path, split: &str, fov_filter: bool, classes: &[String]
     for p in &opened.problems {
         eprintln!("warning: {p}");
     }
+    for w in &opened.warnings {
+        eprintln!("warning: {}: {}", w.frame, w.warning);
+    }
     let name = format!("{} (split `{split}`)", data.display());
     let loaded = load(&*opened.source, &name, &LoadOptions { class_names: classes, fov_filter, limit })?;
     print_warnings(&loaded.warnings);
