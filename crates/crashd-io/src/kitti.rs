@@ -28,6 +28,10 @@ pub struct KittiOptions {
     pub label_dir: String,
     /// Folder of the images whose PNG header gives the image size (`image_2`; `image_0` for Waymo).
     pub image_dir: String,
+    /// A frame without its label file or calibration is an error rather than a warning (what training needs: a
+    /// frame without labels trains on nothing). A label or calibration path that exists but is no readable file
+    /// (a directory, a dangling link, a link loop) is an error either way.
+    pub require_annotations: bool,
 }
 
 impl Default for KittiOptions {
@@ -40,6 +44,28 @@ impl Default for KittiOptions {
             read_image_size: true,
             label_dir: "label_2".to_string(),
             image_dir: "image_2".to_string(),
+            require_annotations: false,
+        }
+    }
+}
+
+/// Whether `path` is a readable file: `Ok(true)`; `Ok(false)` when nothing is there; an error naming `what` when
+/// something is there that is no file (a directory, a dangling link, a link loop).
+fn present_file(path: &Path, what: &str) -> Result<bool, IoError> {
+    if path.is_file() {
+        return Ok(true);
+    }
+    match std::fs::symlink_metadata(path) {
+        Err(_) => Ok(false),
+        Ok(m) => {
+            let kind = if m.is_dir() {
+                "a directory"
+            } else if m.file_type().is_symlink() {
+                "a link that leads to no file (dangling, or a loop)"
+            } else {
+                "not a regular file"
+            };
+            Err(IoError::Missing { path: path.to_path_buf(), what: format!("{what} (this path is {kind})") })
         }
     }
 }
@@ -210,20 +236,27 @@ impl KittiDir {
         let mut meta =
             FrameMeta { lidar_path: Some(lidar), dropped_non_finite: pts.dropped_non_finite, ..FrameMeta::default() };
         let calib_path = self.file("calib", id, "txt");
-        let calib = if calib_path.is_file() {
+        let calib = if present_file(&calib_path, "calibration file")? {
             Some(read_calib_file(&calib_path)?)
+        } else if self.opts.require_annotations {
+            return Err(IoError::Missing { path: calib_path, what: "calibration file".to_string() });
         } else {
             meta.warnings
                 .push(format!("{}: missing calibration; boxes stay in the camera frame", calib_path.display()));
             None
         };
         let label_path = self.file(&self.opts.label_dir, id, "txt");
-        let mut objects = if label_path.is_file() {
+        let mut objects = if present_file(&label_path, "label file")? {
             read_label_file(&label_path)?
+        } else if self.opts.require_annotations {
+            let what = if self.frames_dir.join(&self.opts.label_dir).is_dir() {
+                "label file".to_string()
+            } else {
+                format!("label file ({}/ is missing altogether: is this a test split?)", self.opts.label_dir)
+            };
+            return Err(IoError::Missing { path: label_path, what });
         } else {
-            if self.frames_dir.join(&self.opts.label_dir).is_dir() {
-                meta.warnings.push(format!("{}: missing label file", label_path.display()));
-            }
+            meta.warnings.push(format!("{}: missing label file", label_path.display()));
             Vec::new()
         };
         if let Some(c) = &calib {

@@ -102,17 +102,38 @@ pub fn open_layout(path: &Path, layout: Layout) -> Result<Opened, IoError> {
     open_layout_split(path, layout, None)
 }
 
-/// [`open_layout`] restricted to `ImageSets/<split>.txt` (a name, or a path to a split file) for the layouts
-/// that have splits (KITTI, Waymo in KITTI format).
+/// How [`open_with`] opens a dataset.
+#[derive(Debug, Clone, Default, PartialEq, Eq)]
+pub struct OpenOptions {
+    /// `ImageSets/<split>.txt` (a name, or a path to a split file), for the layouts that have splits (KITTI, Waymo
+    /// in KITTI format); `None`: every frame.
+    pub split: Option<String>,
+    /// A KITTI frame without labels or calibration is an error (training), not a warning
+    /// ([`KittiOptions::require_annotations`]).
+    pub require_annotations: bool,
+}
+
+/// [`open_layout`] restricted to a split.
+///
+/// # Errors
+/// As [`open_layout_with`].
+pub fn open_layout_split(path: &Path, layout: Layout, split: Option<&str>) -> Result<Opened, IoError> {
+    open_layout_with(path, layout, &OpenOptions { split: split.map(str::to_string), ..OpenOptions::default() })
+}
+
+/// Opens `path` with the reader of `layout` and `opts`.
 ///
 /// # Errors
 /// The reader's open error; [`IoError::Structure`] for a split asked of a CrashD folder, which has none.
-pub fn open_layout_split(path: &Path, layout: Layout, split: Option<&str>) -> Result<Opened, IoError> {
-    let split = split.map(str::to_string);
+pub fn open_layout_with(path: &Path, layout: Layout, opts: &OpenOptions) -> Result<Opened, IoError> {
+    let split = opts.split.clone();
     Ok(match layout {
         Layout::Kitti => Opened {
             layout,
-            source: Box::new(KittiDir::open(path, KittiOptions { split, ..KittiOptions::default() })?),
+            source: Box::new(KittiDir::open(
+                path,
+                KittiOptions { split, require_annotations: opts.require_annotations, ..KittiOptions::default() },
+            )?),
             problems: Vec::new(),
             warnings: Vec::new(),
             folder_of: None,
@@ -179,10 +200,18 @@ pub fn open_any(path: &Path) -> Result<Opened, IoError> {
     open_layout(path, detect_layout(path)?)
 }
 
-/// [`detect_layout`] then [`open_layout_split`]: what `vfield train`, `predict`, `learn` and `attack` open.
+/// [`detect_layout`] then [`open_layout_split`].
 ///
 /// # Errors
 /// As both.
 pub fn open_split(path: &Path, split: Option<&str>) -> Result<Opened, IoError> {
     open_layout_split(path, detect_layout(path)?, split)
+}
+
+/// [`detect_layout`] then [`open_layout_with`]: what `vfield train`, `predict`, `learn` and `attack` open.
+///
+/// # Errors
+/// As both.
+pub fn open_with(path: &Path, opts: &OpenOptions) -> Result<Opened, IoError> {
+    open_layout_with(path, detect_layout(path)?, opts)
 }

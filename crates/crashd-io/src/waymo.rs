@@ -116,6 +116,8 @@ impl WaymoDir {
             read_image_size: true,
             label_dir: label_dir.to_string(),
             image_dir: "image_0".to_string(),
+            // Labels may come from the info pickles instead of label files: checked below, per frame.
+            require_annotations: false,
         };
         let kitti = KittiDir::open(root, kopts)?;
         let has_labels = kitti.frames_dir().join(label_dir).is_dir();

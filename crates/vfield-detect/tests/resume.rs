@@ -1,6 +1,7 @@
-//! Checkpoint and resume (issue point 4): a training process killed with SIGKILL after some epochs resumes from
-//! its last checkpoint, losing at most the epoch in progress, and ends with the same history as an uninterrupted
-//! run of the same seed.
+//! Checkpoint and resume: a training process killed with SIGKILL after some epochs resumes from its last
+//! checkpoint, losing at most the epoch in progress, and ends with the files of an uninterrupted run of the same
+//! seed, byte for byte (weights with their batch-norm statistics, optimiser state); a finished run is left as it
+//! is, and a run refuses to resume on other data.
 #![allow(clippy::unwrap_used, clippy::expect_used)] // test helpers outside #[test] functions
 
 mod common;
@@ -51,13 +52,32 @@ fn kill_9_then_resume() {
     assert_eq!(resumed.history.len(), 6);
     assert_eq!(resumed.history.iter().map(|m| m.epoch).collect::<Vec<_>>(), (1..=6).collect::<Vec<_>>());
 
-    // The same seed without interruption gives the same losses epoch by epoch.
+    // The same seed without interruption writes the same files, byte for byte, and the same losses.
     let clean = tempfile::tempdir().unwrap();
     let full = train(&config(), &samples(), &[], clean.path(), &TrainOptions::flex(), &mut NoProgress).unwrap();
-    for (a, b) in resumed.history.iter().zip(&full.history) {
-        let rel = (a.loss - b.loss).abs() / b.loss.abs().max(1e-12);
-        assert!(rel < 1e-3, "epoch {}: resumed {} vs uninterrupted {}", a.epoch, a.loss, b.loss);
+    let losses = |h: &[vfield_detect::run::train::EpochMetrics]| h.iter().map(|m| (m.loss, m.lr)).collect::<Vec<_>>();
+    assert_eq!(losses(&resumed.history), losses(&full.history));
+    let bytes = |d: &Path, f: &str| std::fs::read(d.join(f)).unwrap_or_else(|e| panic!("{f}: {e}"));
+    for f in ["model.bpk", "checkpoints/epoch_0006.model.bpk", "checkpoints/epoch_0006.optim.bpk"] {
+        assert!(
+            bytes(killed.path(), f) == bytes(clean.path(), f),
+            "{f} differs between the resumed and the uninterrupted run"
+        );
     }
+    // The final weights are the last checkpoint's.
+    assert!(bytes(clean.path(), "model.bpk") == bytes(clean.path(), "checkpoints/epoch_0006.model.bpk"));
+
+    // A finished run is left as it is: a rerun trains nothing and rewrites nothing.
+    let before = std::fs::metadata(clean.path().join("model.bpk")).unwrap().modified().unwrap();
+    let again = train(&config(), &samples(), &[], clean.path(), &TrainOptions::flex(), &mut NoProgress).unwrap();
+    assert_eq!((again.resumed_from, again.history.len()), (6, 6));
+    assert_eq!(std::fs::metadata(clean.path().join("model.bpk")).unwrap().modified().unwrap(), before);
+
+    // Other training data is refused, naming what the run trained on.
+    let mut other_data = samples();
+    other_data[0].id = "999999".into();
+    let e = train(&config(), &other_data, &[], clean.path(), &TrainOptions::flex(), &mut NoProgress).unwrap_err();
+    assert!(e.to_string().contains("refusing to resume on other data"), "{e}");
 
     // A different config in the same directory is refused.
     let mut other = config();

@@ -56,7 +56,14 @@ pub fn run(a: &Args) -> Result<()> {
             a.run.display()
         );
     };
-    let frames = super::train::load_split(&a.data, &a.split, cfg.data.fov_filter, &classes, 0)?.frames;
+    let spec = super::train::Frames {
+        split: &a.split,
+        fov_filter: cfg.data.fov_filter,
+        classes: &classes,
+        limit: 0,
+        require_annotations: true,
+    };
+    let frames = super::train::load_split(&a.data, &spec)?.frames;
     let bs = cfg.train.batch_size;
     let clean = predict_frames(&model, &frames, bs)?;
     let choices: Vec<(VariantChoice, PathBuf)> = if a.all_variants {

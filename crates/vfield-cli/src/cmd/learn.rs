@@ -133,15 +133,19 @@ pub fn run(a: &Args) -> Result<()> {
     }
     let detector = Frozen::new(model);
     let classes = dcfg.model.class_names();
-    let fov = dcfg.data.fov_filter;
-    let train = super::train::load_split(&a.data, &dcfg.data.train_split, fov, &classes, cfg.learn.max_frames)
-        .context("loading the training frames")?;
+    let base = super::train::Frames {
+        split: &dcfg.data.train_split,
+        fov_filter: dcfg.data.fov_filter,
+        classes: &classes,
+        limit: cfg.learn.max_frames,
+        require_annotations: true,
+    };
+    let train = super::train::load_split(&a.data, &base).context("loading the training frames")?;
     let val = if dcfg.data.val_split.is_empty() {
         Vec::new()
     } else {
-        super::train::load_split(&a.data, &dcfg.data.val_split, fov, &classes, cfg.learn.max_val_frames)
-            .context("loading the validation frames")?
-            .frames
+        let f = super::train::Frames { split: &dcfg.data.val_split, limit: cfg.learn.max_val_frames, ..base };
+        super::train::load_split(&a.data, &f).context("loading the validation frames")?.frames
     };
     let samples: Vec<Sample> = train.frames.into_iter().map(|f| f.sample).collect();
     let env = |k: &str| std::env::var(k).ok();

@@ -29,6 +29,9 @@ pub struct Args {
     /// No progress bar.
     #[arg(long)]
     pub quiet: bool,
+    /// Train on frames without a label file or calibration (as frames with no object) instead of refusing them.
+    #[arg(long)]
+    pub allow_unlabelled: bool,
 }
 
 /// Loads a config file, or a built-in profile when no such file exists.
@@ -46,11 +49,29 @@ pub fn device(name: &str) -> Result<vfield_detect::Device> {
     Ok(vfield_detect::run::device::device_by_name(name)?)
 }
 
-/// The frames of `split` (empty: every frame) of the dataset at `data`, whatever its layout; the loaders'
-/// warnings are printed.
-pub fn load_split(data: &Path, split: &str, fov_filter: bool, classes: &[String], limit: usize) -> Result<Loaded> {
-    let split_opt = (!split.is_empty()).then_some(split);
-    let opened = crashd_io::layout::open_split(data, split_opt)
+/// How [`load_split`] reads a dataset.
+#[derive(Debug, Clone, Copy)]
+pub struct Frames<'a> {
+    /// `ImageSets/<split>.txt` (empty: every frame).
+    pub split: &'a str,
+    /// Drop points outside the camera's field of view.
+    pub fov_filter: bool,
+    /// The detected classes.
+    pub classes: &'a [String],
+    /// At most this many frames (0: all).
+    pub limit: usize,
+    /// A frame without labels or calibration is an error.
+    pub require_annotations: bool,
+}
+
+/// The frames of a split of the dataset at `data`, whatever its layout; the loaders' warnings are printed.
+pub fn load_split(data: &Path, f: &Frames<'_>) -> Result<Loaded> {
+    let split = f.split;
+    let opts = crashd_io::layout::OpenOptions {
+        split: (!split.is_empty()).then(|| split.to_string()),
+        require_annotations: f.require_annotations,
+    };
+    let opened = crashd_io::layout::open_with(data, &opts)
         .with_context(|| format!("opening {} (split `{split}`)", data.display()))?;
     for p in &opened.problems {
         eprintln!("warning: {p}");
@@ -59,7 +80,8 @@ pub fn load_split(data: &Path, split: &str, fov_filter: bool, classes: &[String]
         eprintln!("warning: {}: {}", w.frame, w.warning);
     }
     let name = format!("{} (split `{split}`)", data.display());
-    let loaded = load(&*opened.source, &name, &LoadOptions { class_names: classes, fov_filter, limit })?;
+    let lo = LoadOptions { class_names: f.classes, fov_filter: f.fov_filter, limit: f.limit };
+    let loaded = load(&*opened.source, &name, &lo)?;
     print_warnings(&loaded.warnings);
     Ok(loaded)
 }
@@ -159,13 +181,19 @@ fn epoch_line(m: &EpochMetrics) -> String {
 pub fn run(a: &Args) -> Result<()> {
     let cfg = load_config(&a.config)?;
     let classes = cfg.model.class_names();
-    let (fov, limit) = (cfg.data.fov_filter, cfg.train.max_train_frames);
-    let train_frames = load_split(&a.data, &cfg.data.train_split, fov, &classes, limit)
-        .with_context(|| format!("loading the training frames from {}", a.data.display()))?;
+    let base = Frames {
+        split: &cfg.data.train_split,
+        fov_filter: cfg.data.fov_filter,
+        classes: &classes,
+        limit: cfg.train.max_train_frames,
+        require_annotations: !a.allow_unlabelled,
+    };
+    let train_frames =
+        load_split(&a.data, &base).with_context(|| format!("loading the training frames from {}", a.data.display()))?;
     let val = if cfg.data.val_split.is_empty() {
         Vec::new()
     } else {
-        load_split(&a.data, &cfg.data.val_split, fov, &classes, cfg.train.max_val_frames)
+        load_split(&a.data, &Frames { split: &cfg.data.val_split, limit: cfg.train.max_val_frames, ..base })
             .with_context(|| format!("loading the validation frames from {}", a.data.display()))?
             .frames
     };
@@ -179,7 +207,11 @@ pub fn run(a: &Args) -> Result<()> {
         cfg.train.batch_size,
         a.out.display()
     );
-    let opts = TrainOptions { device: device(&a.device)?.autodiff(), ..TrainOptions::flex() };
+    let opts = TrainOptions {
+        device: device(&a.device)?.autodiff(),
+        data_source: format!("{} (split `{}`)", a.data.display(), cfg.data.train_split),
+        ..TrainOptions::flex()
+    };
     let mut progress = Progress::new(a.quiet);
     let report = train(&cfg, &samples, &val, &a.out, &opts, &mut progress)
         .with_context(|| format!("training into {}", a.out.display()))?;

@@ -110,6 +110,36 @@ pub struct RunState {
     pub model_file: String,
     /// Optimiser state file, relative to the run directory.
     pub optim_file: String,
+    /// The training data the run learns from (absent in a state written before this field).
+    #[serde(default)]
+    pub data: Option<DataIdentity>,
+}
+
+/// What a run trains on: where the frames came from and a hash of their ids in order. A run refuses to resume on
+/// other data.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+pub struct DataIdentity {
+    /// The source as the caller names it (the dataset path and split); informative, not compared.
+    pub source: String,
+    /// Training frames.
+    pub frames: usize,
+    /// sha256 of the training frames' ids, one per line, in order.
+    pub ids_sha256: String,
+}
+
+impl DataIdentity {
+    /// The identity of `train` from `source`.
+    #[must_use]
+    pub fn of(source: &str, train: &[Sample]) -> Self {
+        use sha2::Digest;
+        let mut h = sha2::Sha256::new();
+        for s in train {
+            h.update(s.id.as_bytes());
+            h.update(b"\n");
+        }
+        let ids_sha256 = h.finalize().iter().map(|b| format!("{b:02x}")).collect();
+        Self { source: source.to_string(), frames: train.len(), ids_sha256 }
+    }
 }
 
 /// What a finished (or time-limited) run reports.
@@ -134,13 +164,20 @@ pub struct TrainOptions {
     pub externals: Vec<Arc<dyn SceneAugment>>,
     /// Stop after this many epochs in this call (tests of resumption); `None`: run to the configured end.
     pub stop_after_epochs: Option<usize>,
+    /// How the caller names the training data (recorded in `state.json` with the hash of the frames' ids).
+    pub data_source: String,
 }
 
 impl TrainOptions {
     /// CPU training on burn-flex.
     #[must_use]
     pub fn flex() -> Self {
-        Self { device: Device::flex().autodiff(), externals: Vec::new(), stop_after_epochs: None }
+        Self {
+            device: Device::flex().autodiff(),
+            externals: Vec::new(),
+            stop_after_epochs: None,
+            data_source: "<memory>".to_string(),
+        }
     }
 }
 
@@ -183,6 +220,30 @@ pub trait TrainObserver {
 pub struct NoProgress;
 
 impl TrainObserver for NoProgress {}
+
+/// Writes the optimiser state to `path` atomically and in a canonical order: burn lists the per-parameter states
+/// in its hash map's order, which changes from process to process; here they are sorted by name, so the same
+/// state gives the same bytes.
+///
+/// # Errors
+/// [`TrainError::Run`] naming the file.
+pub fn save_optimizer(optim: &ModuleOptimizer, path: &Path) -> Result<(), TrainError> {
+    let err = |e: String| run_err(path, e);
+    let bytes = optim.into_bytes().map_err(|e| err(e.to_string()))?;
+    let reader = burn_pack::Reader::from_bytes(bytes).map_err(|e| err(e.to_string()))?;
+    let (scalars, metadata) = (reader.scalars().clone(), reader.metadata().clone());
+    let mut tensors = reader.into_tensors().map_err(|e| err(e.to_string()))?;
+    tensors.sort_by(|a, b| a.name.cmp(&b.name));
+    let mut writer = burn_pack::Writer::new(tensors);
+    for (k, v) in &scalars {
+        writer = writer.with_scalar(k, *v);
+    }
+    for (k, v) in &metadata {
+        writer = writer.with_metadata(k, v);
+    }
+    let bytes = writer.into_bytes().map_err(|e| err(e.to_string()))?;
+    crashd_io::write_atomic(path, &bytes).map_err(|e| err(e.to_string()))
+}
 
 /// The one-cycle learning rate at step `step` of `total` (OpenPCDet `OneCycle`: cosine from `lr_max / div` up to
 /// `lr_max` over `pct_start`, then cosine down to `lr_max / div / final_div`).
@@ -301,7 +362,9 @@ impl<'a> Trainer<'a> {
             history: Vec::new(),
             model_file: String::new(),
             optim_file: String::new(),
+            data: None,
         };
+        let data = DataIdentity::of(&opts.data_source, train);
         if state_path.exists() {
             let saved = Config::load(&cfg_path)?;
             if saved != *cfg {
@@ -309,6 +372,18 @@ impl<'a> Trainer<'a> {
             }
             let text = std::fs::read_to_string(&state_path).map_err(|e| run_err(&state_path, e))?;
             state = serde_json::from_str(&text).map_err(|e| run_err(&state_path, e))?;
+            if let Some(old) = &state.data
+                && (old.frames, &old.ids_sha256) != (data.frames, &data.ids_sha256)
+            {
+                return Err(run_err(
+                    &state_path,
+                    format!(
+                        "the run trained on {} ({} frames); these are {} frames of {} with other ids: refusing to \
+                         resume on other data (use a new --out)",
+                        old.source, old.frames, data.frames, data.source
+                    ),
+                ));
+            }
             if state.epochs_done > 0 {
                 model = model.load(&run_dir.join(&state.model_file))?;
                 let optim_path = run_dir.join(&state.optim_file);
@@ -320,6 +395,7 @@ impl<'a> Trainer<'a> {
         if state.planned_epochs == 0 || state.planned_epochs > cfg.train.epochs {
             state.planned_epochs = cfg.train.epochs;
         }
+        state.data = Some(data);
         let class_names = cfg.model.class_names();
         let grid = PillarGrid::new(&cfg.model.voxel);
         let needs_db = cfg.augment.iter().any(|s| matches!(s, AugmentStep::GtSampling { .. }));
@@ -486,9 +562,7 @@ impl<'a> Trainer<'a> {
         let optim_file = format!("checkpoints/epoch_{epoch:04}.optim.bpk");
         self.model.save(&self.run_dir.join(&model_file))?;
         let optim_path = self.run_dir.join(&optim_file);
-        let tmp = optim_path.with_extension("tmp");
-        self.optim.save(&tmp).map_err(|e| run_err(&tmp, format!("{e:?}")))?;
-        std::fs::rename(&tmp, &optim_path).map_err(|e| run_err(&optim_path, e))?;
+        save_optimizer(&self.optim, &optim_path)?;
         let old = (std::mem::take(&mut self.state.model_file), std::mem::take(&mut self.state.optim_file));
         self.state.epochs_done = epoch;
         self.state.history.push(metrics);
@@ -524,13 +598,17 @@ impl<'a> Trainer<'a> {
         self.finish()
     }
 
-    /// Writes the final weights (`model.bpk`, inference mode) and reports.
+    /// Writes the final weights (`model.bpk`: the last checkpoint's weights) and reports. A run that trained
+    /// nothing in this call and already has its `model.bpk` leaves it as it is.
     ///
     /// # Errors
     /// [`TrainError::Model`] when the weights cannot be written.
     pub fn finish(self) -> Result<TrainReport, TrainError> {
+        let path = self.run_dir.join("model.bpk");
+        if self.epochs_this_call > 0 || !path.exists() {
+            self.model.save(&path)?;
+        }
         let final_model = self.model.valid();
-        final_model.save(&self.run_dir.join("model.bpk"))?;
         Ok(TrainReport {
             history: self.state.history,
             resumed_from: self.resumed_from,
