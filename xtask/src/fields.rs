@@ -1,5 +1,5 @@
 //! `cargo xtask field-study`: the measurements of the paper's Table 5 (no-learn / unleash / ray / full), supp.
-//! Table 10 (aggregation x k, G in {1, 12}) and Table 7 (G in {1, 4, 12, 24}), each with the displacement clamp on
+//! Table 10 (aggregation x k, G = 12) and Table 7 (G in {1, 4, 12, 24}), each with the displacement clamp on
 //! and off and the rotation bins as they are and shifted by half a bin, against one trained detector run. Every
 //! configuration is one `vfield learn` (one variant per seed) whose bank records its final ASR on the val split;
 //! a bank already there is not learned again, so a killed study continues where it stopped.
@@ -41,10 +41,12 @@ impl Case {
         )
     }
 
-    fn toml(&self, epochs: usize) -> String {
+    fn toml(&self, s: &Study) -> String {
+        let (epochs, frames, val_frames) = (s.epochs, s.frames, s.val_frames);
         format!(
             "name = \"{}\"\n[field]\naggregation = \"{}\"\nk = {}\nclamp = {}\n[grouping]\ngroups = {}\noffset_bins = {}\n\
-             [learn]\nvariant = \"{}\"\nvariants = 1\nepochs = {epochs}\nseed = {}\nval_every = 0\n",
+             [learn]\nvariant = \"{}\"\nvariants = 1\nepochs = {epochs}\nseed = {}\nval_every = 0\n\
+             max_frames = {frames}\nmax_val_frames = {val_frames}\n",
             self.name(),
             self.aggregation,
             self.k,
@@ -57,8 +59,36 @@ impl Case {
     }
 }
 
+/// The study's sizes.
+#[derive(Debug, Clone, Copy)]
+struct Study {
+    /// Epochs per field.
+    epochs: usize,
+    /// Seeds of Table 5.
+    seeds: u64,
+    /// Seeds of the ablations (Tables 10 and 7).
+    ablation_seeds: u64,
+    /// Training frames per field (0: the whole train split).
+    frames: usize,
+    /// Validation frames for the ASR (0: the whole val split).
+    val_frames: usize,
+}
+
+/// The aggregation x k columns of Table 10.
+const TABLE10: [(&str, usize); 9] = [
+    ("nearest", 1),
+    ("sum", 2),
+    ("sum", 3),
+    ("average", 2),
+    ("average", 3),
+    ("distance-literal", 2),
+    ("distance-literal", 3),
+    ("inverse-distance", 2),
+    ("inverse-distance", 3),
+];
+
 /// The cases of each table.
-fn tables(seeds: u64) -> Vec<(&'static str, Vec<Case>)> {
+fn tables(seeds: u64, ablation_seeds: u64) -> Vec<(&'static str, Vec<Case>)> {
     let mut t5 = Vec::new();
     for variant in ["no-learn", "unleash", "ray", "full"] {
         for seed in 0..seeds {
@@ -66,28 +96,18 @@ fn tables(seeds: u64) -> Vec<(&'static str, Vec<Case>)> {
         }
     }
     let mut t10 = Vec::new();
-    for groups in [1, 12] {
+    let mut t7 = Vec::new();
+    for seed in 0..ablation_seeds {
         for clamp in [true, false] {
-            for (aggregation, k) in [
-                ("nearest", 1),
-                ("sum", 2),
-                ("sum", 3),
-                ("average", 2),
-                ("average", 3),
-                ("distance-literal", 2),
-                ("distance-literal", 3),
-                ("inverse-distance", 2),
-                ("inverse-distance", 3),
-            ] {
-                t10.push(Case { aggregation, k, groups, clamp, ..Case::base(0) });
+            for (aggregation, k) in TABLE10 {
+                t10.push(Case { aggregation, k, clamp, ..Case::base(seed) });
             }
         }
-    }
-    let mut t7 = Vec::new();
-    for offset in [0.0, 0.5] {
-        for clamp in [true, false] {
-            for groups in [1, 4, 12, 24] {
-                t7.push(Case { groups, clamp, offset, ..Case::base(0) });
+        for offset in [0.0, 0.5] {
+            for clamp in [true, false] {
+                for groups in [1, 4, 12, 24] {
+                    t7.push(Case { groups, clamp, offset, ..Case::base(seed) });
+                }
             }
         }
     }
@@ -113,8 +133,8 @@ fn mean_sd(v: &[f64]) -> (f64, f64) {
 
 pub fn field_study(extra: &[String]) -> Result<()> {
     let root = crate::root()?;
-    let (mut run, mut data, mut out, mut epochs, mut seeds, mut only) =
-        (None, None, root.join("target/field-study"), 3usize, 3u64, None::<String>);
+    let (mut run, mut data, mut out, mut only) = (None, None, root.join("target/field-study"), None::<String>);
+    let mut study = Study { epochs: 3, seeds: 3, ablation_seeds: 1, frames: 0, val_frames: 0 };
     let mut it = extra.iter();
     while let Some(a) = it.next() {
         let mut val = || it.next().with_context(|| format!("{a} needs a value"));
@@ -122,11 +142,15 @@ pub fn field_study(extra: &[String]) -> Result<()> {
             "--run" => run = Some(PathBuf::from(val()?)),
             "--data" => data = Some(PathBuf::from(val()?)),
             "--out" => out = PathBuf::from(val()?),
-            "--epochs" => epochs = val()?.parse().context("--epochs")?,
-            "--seeds" => seeds = val()?.parse().context("--seeds")?,
+            "--epochs" => study.epochs = val()?.parse().context("--epochs")?,
+            "--seeds" => study.seeds = val()?.parse().context("--seeds")?,
+            "--ablation-seeds" => study.ablation_seeds = val()?.parse().context("--ablation-seeds")?,
+            "--frames" => study.frames = val()?.parse().context("--frames")?,
+            "--val-frames" => study.val_frames = val()?.parse().context("--val-frames")?,
             "--only" => only = Some(val()?.clone()),
             other => bail!(
-                "unknown field-study option `{other}` (--run RUN --data DIR [--out DIR] [--epochs N] [--seeds K] [--only table5|table10|table7])"
+                "unknown field-study option `{other}` (--run RUN --data DIR [--out DIR] [--epochs N] [--seeds K] \
+                 [--ablation-seeds K] [--frames N] [--val-frames N] [--only table5|table10|table7])"
             ),
         }
     }
@@ -137,7 +161,7 @@ pub fn field_study(extra: &[String]) -> Result<()> {
     std::fs::create_dir_all(&out).with_context(|| format!("creating {}", out.display()))?;
     let mut results: BTreeMap<String, (Case, Option<f64>, f64)> = BTreeMap::new();
     let s = |p: &Path| p.to_string_lossy().into_owned();
-    for (table, cases) in tables(seeds) {
+    for (table, cases) in tables(study.seeds, study.ablation_seeds) {
         if only.as_deref().is_some_and(|o| o != table) {
             continue;
         }
@@ -150,7 +174,7 @@ pub fn field_study(extra: &[String]) -> Result<()> {
             let t0 = std::time::Instant::now();
             if !bank.exists() {
                 let cfg = out.join(format!("{name}.toml"));
-                std::fs::write(&cfg, case.toml(epochs)).with_context(|| format!("writing {}", cfg.display()))?;
+                std::fs::write(&cfg, case.toml(&study)).with_context(|| format!("writing {}", cfg.display()))?;
                 vf.run(
                     &format!("{table}: {name}"),
                     &[
@@ -171,7 +195,7 @@ pub fn field_study(extra: &[String]) -> Result<()> {
             results.insert(name, (case, asr, t0.elapsed().as_secs_f64()));
         }
     }
-    let md = report(&results, seeds, epochs);
+    let md = report(&results, &study);
     std::fs::write(out.join("results.md"), &md).context("writing results.md")?;
     let json: Vec<serde_json::Value> = results
         .iter()
@@ -185,12 +209,31 @@ pub fn field_study(extra: &[String]) -> Result<()> {
     Ok(())
 }
 
-fn report(results: &BTreeMap<String, (Case, Option<f64>, f64)>, seeds: u64, epochs: usize) -> String {
+fn report(results: &BTreeMap<String, (Case, Option<f64>, f64)>, study: &Study) -> String {
     use std::fmt::Write as _;
     let find = |c: &Case| results.get(&c.name()).and_then(|r| r.1);
-    let cell = |c: &Case| find(c).map_or("-".to_string(), |a| format!("{a:.1}"));
+    // Mean +- sd of a case over the ablation seeds (the value alone for one seed).
+    let cell = |c: &Case| {
+        let v: Vec<f64> = (0..study.ablation_seeds).filter_map(|seed| find(&Case { seed, ..c.clone() })).collect();
+        match v.len() {
+            0 => "-".to_string(),
+            1 => format!("{:.1}", v[0]),
+            _ => {
+                let (m, sd) = mean_sd(&v);
+                format!("{m:.1} +- {sd:.1}")
+            }
+        }
+    };
+    let seeds = study.seeds;
+    let frames = |n: usize| if n == 0 { "all".to_string() } else { n.to_string() };
     let mut s = String::new();
-    let _ = writeln!(s, "# Field study ({epochs} epochs per field, one variant per run, ASR % on the val split)\n");
+    let _ = writeln!(
+        s,
+        "# Field study ({} epochs per field, one variant per run, {} training frames, ASR % on {} val frames)\n",
+        study.epochs,
+        frames(study.frames),
+        frames(study.val_frames)
+    );
     let _ = writeln!(
         s,
         "## Table 5: constraints (G = 12, inverse-distance k = 2, clamp on; mean +- sd over {seeds} seeds)\n"
@@ -202,34 +245,24 @@ fn report(results: &BTreeMap<String, (Case, Option<f64>, f64)>, seeds: u64, epoc
         let per: Vec<String> = v.iter().map(|x| format!("{x:.1}")).collect();
         let _ = writeln!(s, "| {variant} | {m:.1} +- {sd:.1} | {} |", per.join(", "));
     }
-    let _ = writeln!(s, "\n## Table 10: aggregation x k (seed 0)\n");
-    let heads = [
-        ("nearest", 1),
-        ("sum", 2),
-        ("sum", 3),
-        ("average", 2),
-        ("average", 3),
-        ("distance-literal", 2),
-        ("distance-literal", 3),
-        ("inverse-distance", 2),
-        ("inverse-distance", 3),
-    ];
+    let over = if study.ablation_seeds > 1 {
+        format!("mean +- sd over {} seeds", study.ablation_seeds)
+    } else {
+        "seed 0".to_string()
+    };
+    let _ = writeln!(s, "\n## Table 10: aggregation x k ({over})\n");
     let _ = writeln!(
         s,
         "| G | clamp | {} |\n|---|---|{}",
-        heads.iter().map(|(a, k)| format!("{a} k{k}")).collect::<Vec<_>>().join(" | "),
-        "---:|".repeat(heads.len())
+        TABLE10.iter().map(|(a, k)| format!("{a} k{k}")).collect::<Vec<_>>().join(" | "),
+        "---:|".repeat(TABLE10.len())
     );
-    for groups in [1, 12] {
-        for clamp in [true, false] {
-            let cells: Vec<String> = heads
-                .iter()
-                .map(|&(aggregation, k)| cell(&Case { aggregation, k, groups, clamp, ..Case::base(0) }))
-                .collect();
-            let _ = writeln!(s, "| {groups} | {} | {} |", if clamp { "on" } else { "off" }, cells.join(" | "));
-        }
+    for clamp in [true, false] {
+        let cells: Vec<String> =
+            TABLE10.iter().map(|&(aggregation, k)| cell(&Case { aggregation, k, clamp, ..Case::base(0) })).collect();
+        let _ = writeln!(s, "| 12 | {} | {} |", if clamp { "on" } else { "off" }, cells.join(" | "));
     }
-    let _ = writeln!(s, "\n## Table 7: G (inverse-distance k = 2, seed 0)\n");
+    let _ = writeln!(s, "\n## Table 7: G (inverse-distance k = 2, {over})\n");
     let _ = writeln!(s, "| bins | clamp | G = 1 | G = 4 | G = 12 | G = 24 |\n|---|---|---:|---:|---:|---:|");
     for offset in [0.0, 0.5] {
         for clamp in [true, false] {

@@ -23,7 +23,8 @@ tasks:
   field-study
             the field measurements of docs/BENCHMARKS.md (Table 5 variants x seeds, supp. Table 10 aggregation x k,
             Table 7 G, each with the clamp on and off and shifted bins) against a trained detector:
-            --run RUN --data DIR [--out DIR] [--epochs N] [--seeds K] [--only table5|table10|table7]
+            --run RUN --data DIR [--out DIR] [--epochs N] [--seeds K (Table 5)] [--ablation-seeds K]
+            [--frames N] [--val-frames N] [--only table5|table10|table7] (one --out per choice of sizes)
 ";
 
 fn main() -> Result<()> {
@@ -235,7 +236,7 @@ fn learning_check(extra: &[String]) -> Result<()> {
     let pred = out.join("pred");
     vfield(
         "train (resumes if interrupted)",
-        &["train", "--config", &s(&check_config), "--data", &s(&data), "--out", &s(&run_dir), "--quiet"],
+        &["train", "--config", &s(&check_config), "--data", &s(&data), "--out", &s(&run_dir), "--quiet", "--resume"],
     )?;
     vf.predict_and_evaluate(&data, &run_dir, &pred, &out.join("eval.json"), "evaluate Car on the whole val split")?;
     println!(
@@ -262,18 +263,11 @@ fn demo(extra: &[String]) -> Result<()> {
         vfield("simulate", &["sim", "kitti", "--frames", &frames, "--seed", "0", "--out", &s(&data)])?;
     }
     vfield("inspect", &["inspect", &s(&data)])?;
-    // The tiny profile with the simulator's train / val splits.
-    let config = root.join("crates/vfield-detect/configs/pointpillars_tiny.toml");
-    let text = std::fs::read_to_string(&config).with_context(|| format!("reading {}", config.display()))?;
-    let text = text
-        .replace("train_split = \"\"", "train_split = \"train\"")
-        .replace("val_split = \"\"", "val_split = \"val\"");
+    // The tiny profile (it trains on the simulator's train split and validates on its val split).
     std::fs::create_dir_all(&out).with_context(|| format!("creating {}", out.display()))?;
-    let demo_config = out.join("pointpillars_tiny_demo.toml");
-    std::fs::write(&demo_config, text).with_context(|| format!("writing {}", demo_config.display()))?;
     vfield(
         "train (resumes if interrupted)",
-        &["train", "--config", &s(&demo_config), "--data", &s(&data), "--out", &s(&run_dir)],
+        &["train", "--config", "tiny", "--data", &s(&data), "--out", &s(&run_dir), "--resume"],
     )?;
     vf.predict_and_evaluate(&data, &run_dir, &pred, &out.join("metrics.json"), "evaluate (KITTI semantics, Car)")?;
     // 3D-VField on the tiny detector: a small bank (12 groups x 2 variants, 2 epochs; the paper's 6 variants and a

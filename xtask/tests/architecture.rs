@@ -95,7 +95,7 @@ const IO: &str = "docs/ARCHITECTURE.md, crashd-io's Architecture Invariant";
 #[rustfmt::skip]
 const RULES: &[Rule] = &[
     Rule::new("vfield-geom", &[]).external(GEOM, &["nalgebra", "kiddo"], &["serde", "rayon"]).no_burn(),
-    Rule::new("crashd-io", &["vfield-geom"]).external(IO, &["nalgebra", "rayon", "thiserror", "serde", "bytemuck"], &[])
+    Rule::new("crashd-io", &["vfield-geom"]).external(IO, &["nalgebra", "rayon", "thiserror", "serde", "serde_json", "bytemuck"], &[])
         .no_burn(),
     Rule::new("vfield-sim", &["vfield-geom", "crashd-io"]).no_burn(),
     Rule::new("vfield-eval", &["vfield-geom", "crashd-io"]).no_burn(),

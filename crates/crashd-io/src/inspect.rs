@@ -46,8 +46,8 @@ pub struct Problem {
 /// A non-fatal finding.
 #[derive(Debug, Clone, PartialEq, serde::Serialize)]
 pub struct Warning {
-    /// The frame (CrashD: `folder/id`), the class folder for a finding about a whole folder, or `crashd` for one
-    /// about the whole dataset.
+    /// The frame (CrashD: `folder/id`), the class folder for a finding about a whole folder, `crashd` for one
+    /// about the whole dataset, or the file or folder a completeness finding is about (the manifest, the root).
     pub frame: String,
     /// What was found.
     pub warning: String,

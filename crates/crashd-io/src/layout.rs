@@ -82,7 +82,8 @@ pub struct Opened {
     pub source: Box<dyn FrameSource>,
     /// Problems found while opening that do not stop it (unreadable CrashD info pickles...).
     pub problems: Vec<IoError>,
-    /// Non-fatal findings of the open (CrashD: a folder name that is not a class, a folder without its pickle).
+    /// Non-fatal findings of the open: the dataset's completeness first ([`crate::manifest::completeness_warnings`]),
+    /// then the reader's (CrashD: a folder name that is not a class, a folder without its pickle).
     pub warnings: Vec<Warning>,
     /// For CrashD: per frame, the class folder name (frame ids repeat across folders).
     pub folder_of: Option<Vec<String>>,
@@ -127,7 +128,7 @@ pub fn open_layout_split(path: &Path, layout: Layout, split: Option<&str>) -> Re
 /// The reader's open error; [`IoError::Structure`] for a split asked of a CrashD folder, which has none.
 pub fn open_layout_with(path: &Path, layout: Layout, opts: &OpenOptions) -> Result<Opened, IoError> {
     let split = opts.split.clone();
-    Ok(match layout {
+    let opened = match layout {
         Layout::Kitti => Opened {
             layout,
             source: Box::new(KittiDir::open(
@@ -152,7 +153,18 @@ pub fn open_layout_with(path: &Path, layout: Layout, opts: &OpenOptions) -> Resu
             ));
         }
         Layout::Crashd => opened_crashd(CrashdDir::open(path, CrashdOptions::default())?),
-    })
+    };
+    Ok(with_completeness(opened, std::slice::from_ref(&path.to_path_buf())))
+}
+
+/// Puts the completeness findings of the dataset folders ([`crate::manifest::completeness_warnings`]: an
+/// unfinished or changed `vfield sim` set, temporary files of a killed writer) before the reader's own warnings.
+fn with_completeness(mut opened: Opened, paths: &[PathBuf]) -> Opened {
+    let mut warnings: Vec<Warning> = paths.iter().flat_map(|p| crate::manifest::completeness_warnings(p)).collect();
+    warnings.dedup();
+    warnings.append(&mut opened.warnings);
+    opened.warnings = warnings;
+    opened
 }
 
 fn opened_crashd(mut dir: CrashdDir) -> Opened {
@@ -187,7 +199,7 @@ pub fn open_roots(paths: &[PathBuf]) -> Result<Opened, IoError> {
                     ));
                 }
             }
-            Ok(opened_crashd(CrashdDir::open_roots(several, CrashdOptions::default())?))
+            Ok(with_completeness(opened_crashd(CrashdDir::open_roots(several, CrashdOptions::default())?), several))
         }
     }
 }

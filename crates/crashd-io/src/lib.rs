@@ -37,7 +37,10 @@
 //!   [`layout::open_roots`] (one folder, or several CrashD roots as one dataset).
 //! - [`inspect`]: the summary behind `vfield inspect` ([`inspect::inspect`] -> [`inspect::InspectReport`], with
 //!   [`inspect::CrashdTotals`] against the published size of CrashD).
-//! - [`atomic`]: [`write_atomic`] (temp file + rename), used by every writer.
+//! - [`atomic`]: [`write_atomic`] (temp file + rename), used by every writer; [`atomic::find_temp_files`] /
+//!   [`atomic::remove_temp_files`] for the temporary files a killed writer leaves.
+//! - [`manifest`]: `vfield-manifest.json` ([`manifest::Manifest`]: what wrote a dataset, with which options, and
+//!   whether it finished) and [`manifest::completeness_warnings`], which every `layout` open adds to its warnings.
 //! - [`twin`]: what a frame of a damaged / clean twinned dataset knows ([`twin::CrashdFrameInfo`]: category and
 //!   twin index), held by [`FrameMeta`] and filled in by the CrashD reader.
 //! - [`crashd`]: the CrashD layout: [`crashd::CrashdCategory`] (folder name <-> car kind / damage / intensity),
@@ -59,6 +62,7 @@ pub mod inspect;
 pub mod kitti;
 pub mod label;
 pub mod layout;
+pub mod manifest;
 pub mod npy;
 pub mod object;
 pub mod pickle;

@@ -1,6 +1,6 @@
 //! Arbitrary bytes into every parser never panic (and errors always name the file). Two inputs per parser:
 //! raw random bytes, and valid files with random byte edits and truncation (which reach deeper code).
-//! 11 properties x 1,000 cases = 11,000 cases (each runs every parser), about a second in the dev profile.
+//! 12 properties x 1,000 cases = 12,000 cases (each runs every parser), about a second in the dev profile.
 
 #![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
 
@@ -28,6 +28,7 @@ fn all_parsers(bytes: &[u8]) {
     check(crashd_io::parse_calib(&text, p));
     check(crashd_io::kitti::parse_split(&text, p));
     check(crashd_io::kitti::parse_plane(&text, p));
+    check(crashd_io::manifest::Manifest::parse(&text, p));
     for w in [3, 4, 5, 6] {
         let opts = crashd_io::BinOptions { point_width: w, ..crashd_io::BinOptions::default() };
         check(crashd_io::parse_points(bytes, p, &opts));
@@ -143,6 +144,20 @@ proptest! {
     #[test]
     fn edited_numpy_pickle(edits in proptest::collection::vec((any::<usize>(), any::<u8>()), 0..6), cut in any::<usize>()) {
         all_parsers(&mutate(numpy_pickle(), edits, cut));
+    }
+
+    #[test]
+    fn edited_manifest(edits in proptest::collection::vec((any::<usize>(), any::<u8>()), 0..6), cut in any::<usize>()) {
+        let m = crashd_io::manifest::Manifest {
+            tool: "vfield-sim".into(),
+            version: "0.1.0".into(),
+            command: "vfield sim kitti --frames 2".into(),
+            options: [("kind".to_string(), "kitti \u{e9}\"".to_string())].into_iter().collect(),
+            frames: 2,
+            folders: [("training/velodyne".to_string(), 2)].into_iter().collect(),
+            finished: true,
+        };
+        all_parsers(&mutate(m.to_json().into_bytes(), edits, cut));
     }
 
     #[test]

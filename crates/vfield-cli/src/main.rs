@@ -1,7 +1,8 @@
 //! `vfield`: the command-line front of the toolkit. Each subcommand lives in its own module under `cmd/`
 //! and only parses arguments and calls the library crates; no logic of its own.
 
-use anyhow::Result;
+use std::process::ExitCode;
+
 use clap::{Parser, Subcommand};
 
 // mimalloc keeps freed tensor buffers for reuse; glibc hands large blocks back to the OS, and every big tensor of
@@ -57,10 +58,10 @@ enum Command {
     Attack(Box<cmd::attack::Args>),
 }
 
-fn main() -> Result<()> {
+fn main() -> ExitCode {
     keep_freed_memory();
     let cli = Cli::parse();
-    match cli.command {
+    let result = match cli.command {
         Command::Inspect(a) => cmd::inspect::run(&a),
         Command::Demo(a) => cmd::demo::run(&a),
         Command::Eval(a) => cmd::eval::run(&a),
@@ -70,9 +71,58 @@ fn main() -> Result<()> {
         Command::Learn(a) => cmd::learn::run(&a),
         Command::Bank(a) => cmd::bank::run(&a),
         Command::Attack(a) => cmd::attack::run(&a),
+    };
+    match result {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprint!("{}", report(&e));
+            ExitCode::FAILURE
+        }
     }
 }
 
+/// An error as the user reads it: the cause on the top line (once: a message that an outer one already quotes
+/// is not repeated, and an OS error that names no file is joined to the step that names it), then what was being
+/// done, innermost first, then a hint where the fix is known.
+fn report(e: &anyhow::Error) -> String {
+    let mut chain: Vec<String> = e.chain().map(ToString::to_string).collect();
+    let mut i = chain.len();
+    while i > 1 {
+        i -= 1;
+        if chain[i - 1].contains(chain[i].as_str()) {
+            chain.remove(i);
+        }
+    }
+    let mut top = chain.pop().unwrap_or_default();
+    let bare_os_error = e.chain().last().is_some_and(|c| c.downcast_ref::<std::io::Error>().is_some());
+    if bare_os_error && let Some(step) = chain.pop() {
+        top = format!("{step}: {top}");
+    }
+    let mut out = format!("error: {top}\n");
+    for step in chain.iter().rev() {
+        out.push_str(&format!("  while {step}\n"));
+    }
+    if let Some(h) = hint(e) {
+        out.push_str(&format!("hint: {h}\n"));
+    }
+    out
+}
+
+/// The fix for the errors whose fix is known.
+fn hint(e: &anyhow::Error) -> Option<&'static str> {
+    use vfield_detect::run::train::TrainError;
+    e.chain().find_map(|c| match c.downcast_ref::<TrainError>()? {
+        TrainError::Exists { .. } => Some(
+            "pass --resume to continue that run (a finished one with a larger --epochs is extended), or give a new \
+             --out",
+        ),
+        TrainError::NoData => Some(
+            "check that --data holds frames of the split the config trains on (data.train_split): `vfield inspect \
+             DIR` lists what it finds",
+        ),
+        _ => None,
+    })
+}
 #[cfg(test)]
 mod tests {
     /// The option number is mimalloc's purge delay: it reads v3's default of 1000 ms, and -1 after the call.
@@ -88,5 +138,26 @@ mod tests {
         assert_eq!(get(), 1000, "not mimalloc's purge delay (whose default is 1000 ms in mimalloc v3)");
         super::keep_freed_memory();
         assert_eq!(get(), -1);
+    }
+
+    #[test]
+    fn the_top_line_states_the_cause_once() {
+        use anyhow::Context as _;
+        let io = std::io::Error::new(std::io::ErrorKind::NotFound, "No such file or directory (os error 2)");
+        let e = Err::<(), _>(io).context("reading /x/config.toml").context("training").unwrap_err();
+        assert_eq!(
+            super::report(&e),
+            "error: reading /x/config.toml: No such file or directory (os error 2)\n  while training\n"
+        );
+        // A wrapper that quotes its cause does not repeat it.
+        let inner = anyhow::anyhow!("/d/ImageSets/train.txt:3: duplicate id 000007");
+        let e = inner.context("opening /d: /d/ImageSets/train.txt:3: duplicate id 000007").context("training");
+        assert_eq!(
+            super::report(&e),
+            "error: opening /d: /d/ImageSets/train.txt:3: duplicate id 000007\n  while training\n"
+        );
+        let e = anyhow::Error::from(vfield_detect::run::train::TrainError::NoData).context("training into r");
+        let text = super::report(&e);
+        assert!(text.starts_with("error: no training frames\n  while training into r\nhint: "), "{text}");
     }
 }

@@ -7,14 +7,7 @@ mod common;
 use std::path::Path;
 use std::process::Command;
 
-use common::{tiny_config, vfield};
-
-/// `vfield ARGS` that must fail; returns stderr.
-fn fails(args: &[&str]) -> String {
-    let out = Command::new(env!("CARGO_BIN_EXE_vfield")).args(args).output().unwrap();
-    assert!(!out.status.success(), "vfield {args:?} succeeded:\n{}", String::from_utf8_lossy(&out.stdout));
-    String::from_utf8_lossy(&out.stderr).into_owned()
-}
+use common::{fails, tiny_config, vfield};
 
 fn copy_dir(from: &Path, to: &Path) {
     std::fs::create_dir_all(to).unwrap();
@@ -95,6 +88,6 @@ fn training_never_runs_on_nothing() {
     let split = other.join("ImageSets/train.txt");
     let fewer: Vec<&str> = ids.lines().skip(1).collect();
     std::fs::write(&split, fewer.join("\n") + "\n").unwrap();
-    let e = run_fail(train(&other, "r_ok", &[]));
+    let e = run_fail(train(&other, "r_ok", &["--resume"]));
     assert!(e.contains("refusing to resume on other data"), "{e}");
 }

@@ -622,6 +622,64 @@ impl Config {
             .map_err(|e| ConfigError::Io { path: path.to_path_buf(), source: std::io::Error::other(e.to_string()) })
     }
 
+    /// The configuration with `key=value` overrides applied, as mmdetection3d's `--cfg-options`: `key` is a dotted
+    /// path into the TOML (`train.lr_max`, `post.vote_iou`, `augment.0.kind`: a number indexes an array), `value`
+    /// a TOML value (`0.001`, `true`, `[1, 2]`, `"val"`; a bare word is a string). A key that does not exist is an
+    /// error (a typo must not be ignored), and the result is checked like a file.
+    ///
+    /// # Errors
+    /// [`ConfigError::Invalid`] naming the override that does not fit, or the checks of [`Self::from_toml_str`].
+    pub fn with_overrides(&self, sets: &[String]) -> Result<Self, ConfigError> {
+        if sets.is_empty() {
+            return Ok(self.clone());
+        }
+        let invalid = |message: String| ConfigError::Invalid { path: PathBuf::from("--set"), message };
+        let mut root = toml::Value::try_from(self).map_err(|e| invalid(e.to_string()))?;
+        for set in sets {
+            let Some((key, raw)) = set.split_once('=') else {
+                return Err(invalid(format!("`{set}`: expected key=value, e.g. train.lr_max=0.001")));
+            };
+            let (key, raw) = (key.trim(), raw.trim());
+            let value = toml::from_str::<toml::Table>(&format!("v = {raw}"))
+                .ok()
+                .and_then(|mut t| t.remove("v"))
+                .unwrap_or_else(|| toml::Value::String(raw.to_string()));
+            let mut at = &mut root;
+            for (i, part) in key.split('.').enumerate() {
+                let here = key.split('.').take(i).collect::<Vec<_>>().join(".");
+                at = match at {
+                    toml::Value::Table(t) => {
+                        let known: Vec<&str> = t.keys().map(String::as_str).collect();
+                        let list = known.join(", ");
+                        t.get_mut(part)
+                            .ok_or_else(|| invalid(format!("`{set}`: no key `{part}` in `{here}` (it has: {list})")))?
+                    }
+                    toml::Value::Array(a) => {
+                        let n = a.len();
+                        let idx = part.parse::<usize>().ok().filter(|&i| i < n);
+                        let Some(idx) = idx else {
+                            return Err(invalid(format!("`{set}`: `{here}` is a list of {n}; `{part}` is no index")));
+                        };
+                        &mut a[idx]
+                    }
+                    _ => return Err(invalid(format!("`{set}`: `{here}` is a value, not a table"))),
+                };
+            }
+            *at = value;
+            // Checked after each override, so that an error names the one that does not fit.
+            let text = toml::to_string(&root).map_err(|e| invalid(format!("`{set}`: {e}")))?;
+            if let Err(e) = Self::from_toml_str(&text, Path::new("--set")) {
+                let why = match e {
+                    ConfigError::Parse { message, .. } | ConfigError::Invalid { message, .. } => message,
+                    ConfigError::Io { source, .. } => source.to_string(),
+                };
+                return Err(invalid(format!("`{set}`: {why}")));
+            }
+        }
+        let text = toml::to_string(&root).map_err(|e| invalid(e.to_string()))?;
+        Self::from_toml_str(&text, Path::new("--set"))
+    }
+
     /// One of the profiles shipped in `configs/` (`kitti`, `small`, `tiny`), compiled in.
     ///
     /// # Errors
@@ -731,5 +789,42 @@ kind = "point_shuffle"
         let c = Config::from_toml_str(text, Path::new("a")).unwrap();
         assert_eq!(c.augment.len(), 4);
         assert!(matches!(&c.augment[1], AugmentStep::External { name } if name == "vfield"));
+    }
+
+    #[test]
+    fn overrides_set_dotted_keys_and_refuse_typos() {
+        let c = Config::builtin("small").unwrap();
+        let sets = ["train.lr_max=0.001", "train.epochs = 7", "data.val_split=test", "post.score_threshold=0.2"];
+        let o = c.with_overrides(&sets.map(String::from)).unwrap();
+        assert_eq!(o.train.lr_max, 0.001);
+        assert_eq!(o.train.epochs, 7);
+        assert_eq!(o.data.val_split, "test");
+        assert_eq!(o.post.score_threshold, 0.2);
+        // Everything else is as it was.
+        let back = Config { train: c.train.clone(), data: c.data.clone(), post: c.post.clone(), ..o.clone() };
+        assert_eq!(back, c);
+        let indexed = c.with_overrides(&["augment.3.range=[0.9, 1.1]".to_string()]).unwrap();
+        assert!(matches!(indexed.augment[3], AugmentStep::WorldScaling { range } if range == [0.9, 1.1]));
+        for bad in ["train.lr_mx=1", "train", "augment.99.kind=x", "train.epochs.x=1", "train.batch_size=0"] {
+            let e = c.with_overrides(&[bad.to_string()]).unwrap_err().to_string();
+            assert!(e.contains("--set"), "{bad}: {e}");
+        }
+        let e = c.with_overrides(&["train.lr_mx=1".to_string()]).unwrap_err().to_string();
+        assert!(e.contains("no key `lr_mx` in `train`") && e.contains("lr_max"), "{e}");
+        // A value of the wrong type is refused by the schema, naming the key.
+        let e = c.with_overrides(&["train.epochs=many".to_string()]).unwrap_err().to_string();
+        assert_eq!(
+            e,
+            "--set: invalid configuration: `train.epochs=many`: invalid type: string \"many\", expected usize"
+        );
+    }
+
+    #[test]
+    fn every_profile_validates_on_another_split_than_it_trains_on() {
+        for name in ["kitti", "small", "tiny"] {
+            let c = Config::builtin(name).unwrap();
+            assert!(!c.data.train_split.is_empty(), "{name}");
+            assert_ne!(c.data.train_split, c.data.val_split, "{name}");
+        }
     }
 }

@@ -11,7 +11,7 @@ use std::time::Duration;
 
 use vfield_detect::Config;
 use vfield_detect::data::LabelledFrame;
-use vfield_detect::run::train::{NoProgress, RunState, TrainOptions, train};
+use vfield_detect::run::train::{ExistingRun, NoProgress, RunState, TrainError, TrainOptions, train};
 
 fn config() -> Config {
     let mut cfg = Config::builtin("tiny").unwrap();
@@ -83,6 +83,26 @@ fn kill_9_then_resume() {
     let mut other = config();
     other.train.seed = 99;
     assert!(train(&other, &samples(), &[], killed.path(), &TrainOptions::flex(), &mut NoProgress).is_err());
+
+    // A caller that did not ask to resume is told the directory holds a run.
+    let refuse = TrainOptions { existing: ExistingRun::Refuse, ..TrainOptions::flex() };
+    let e = train(&config(), &samples(), &[], clean.path(), &refuse, &mut NoProgress).unwrap_err();
+    assert!(matches!(e, TrainError::Exists { epochs_done: 6, planned_epochs: 6, .. }), "{e}");
+    // Fewer epochs than are done cannot shorten it.
+    let mut shorter = config();
+    shorter.train.epochs = 5;
+    assert!(train(&shorter, &samples(), &[], clean.path(), &TrainOptions::flex(), &mut NoProgress).is_err());
+    // Only train.epochs grown: the finished run is extended, its history kept, two more epochs trained on the
+    // schedule of 8, and final weights written anew.
+    let mut longer = config();
+    longer.train.epochs = 8;
+    let ext = train(&longer, &samples(), &[], clean.path(), &TrainOptions::flex(), &mut NoProgress).unwrap();
+    assert_eq!((ext.resumed_from, ext.history.len(), ext.planned_epochs), (6, 8, 8));
+    // (The history comes back from state.json, as `again`'s did: serde_json's default float parsing may differ
+    // from the in-memory value in the last bit, so it is compared with the history read the same way.)
+    assert_eq!(losses(&ext.history[..6]), losses(&again.history));
+    assert!(bytes(clean.path(), "model.bpk") == bytes(clean.path(), "checkpoints/epoch_0008.model.bpk"));
+    assert_eq!(vfield_detect::Config::load(&clean.path().join("config.toml")).unwrap(), longer);
 }
 
 #[test]

@@ -242,20 +242,70 @@ impl EvalConfig {
 /// Parses `--iou` values: `Car=0.7,Pedestrian=0.5` -> `[("Car", 0.7), ("Pedestrian", 0.5)]`.
 ///
 /// # Errors
-/// A message naming the malformed item.
+/// A message naming the malformed item: no `=`, no class name, a value that is not a number in `[0, 1)` (NaN
+/// included), or a class given twice (case-insensitively: which of two thresholds was meant is unknown).
 pub fn parse_iou_overrides(s: &str) -> Result<Vec<(String, f64)>, String> {
-    let mut out = Vec::new();
+    let mut out: Vec<(String, f64)> = Vec::new();
     for item in s.split(',').map(str::trim).filter(|i| !i.is_empty()) {
         let Some((name, v)) = item.split_once('=') else {
             return Err(format!("{item:?}: expected CLASS=IOU, e.g. Car=0.7"));
         };
+        let name = name.trim();
+        if name.is_empty() {
+            return Err(format!("{item:?}: no class name before `=`"));
+        }
         let iou: f64 = v.trim().parse().map_err(|_| format!("{item:?}: {v:?} is not a number"))?;
         if !(0.0..1.0).contains(&iou) {
             return Err(format!("{item:?}: IoU threshold must be in [0, 1)"));
         }
-        out.push((name.trim().to_string(), iou));
+        if let Some((first, v0)) = out.iter().find(|(n, _)| n.eq_ignore_ascii_case(name)) {
+            return Err(format!("{item:?}: class {name:?} is given twice ({first}={v0} before)"));
+        }
+        out.push((name.to_string(), iou));
     }
     Ok(out)
+}
+
+/// The classes of `--classes` (blank items skipped) with the `--iou` overrides ([`parse_iou_overrides`]) applied.
+///
+/// # Errors
+/// A message for no class, a class listed twice (its rows would be reported twice), a malformed `--iou`, or an
+/// `--iou` class that is not among the classes.
+pub fn class_specs(names: &[String], iou: Option<&str>) -> Result<Vec<ClassSpec>, String> {
+    let overrides = match iou {
+        Some(s) => parse_iou_overrides(s).map_err(|e| format!("--iou: {e}"))?,
+        None => Vec::new(),
+    };
+    let mut specs: Vec<ClassSpec> = Vec::new();
+    for name in names.iter().map(|c| c.trim()).filter(|c| !c.is_empty()) {
+        if specs.iter().any(|s| s.name.eq_ignore_ascii_case(name)) {
+            return Err(format!("--classes: class {name:?} is listed twice"));
+        }
+        specs.push(ClassSpec::kitti(name));
+    }
+    if specs.is_empty() {
+        return Err("--classes: no class given".to_string());
+    }
+    for (name, iou) in overrides {
+        let Some(s) = specs.iter_mut().find(|s| s.name.eq_ignore_ascii_case(&name)) else {
+            return Err(format!("--iou: class {name:?} is not in --classes"));
+        };
+        *s = ClassSpec::with_3d_iou(&s.name, iou);
+    }
+    Ok(specs)
+}
+
+/// Parses a score threshold (`--count-score`, `--asr-score`): a finite number. NaN would count nothing and
+/// report zeros as if they were results (every comparison with NaN is false); an infinity likewise.
+///
+/// # Errors
+/// A message for text that is not a number, and for NaN or an infinity.
+pub fn parse_score_threshold(s: &str) -> Result<f64, String> {
+    let v: f64 = s.trim().parse().map_err(|_| format!("{s:?} is not a number"))?;
+    if !v.is_finite() {
+        return Err(format!("{s:?}: a score threshold must be a finite number"));
+    }
+    Ok(v)
 }
 
 #[cfg(test)]
@@ -292,5 +342,27 @@ mod tests {
         assert!(parse_iou_overrides("Car").is_err());
         assert!(parse_iou_overrides("Car=x").is_err());
         assert!(parse_iou_overrides("Car=1.5").is_err());
+        assert!(parse_iou_overrides("Car=NaN").is_err());
+        assert!(parse_iou_overrides("=0.5").is_err());
+        assert_eq!(
+            parse_iou_overrides("Car=0.5,Cyclist=0.25, car=0.7").unwrap_err(),
+            "\"car=0.7\": class \"car\" is given twice (Car=0.5 before)"
+        );
+    }
+
+    #[test]
+    fn class_lists_and_score_thresholds() {
+        let names = |s: &str| s.split(',').map(str::to_string).collect::<Vec<_>>();
+        let specs = class_specs(&names("Car, Cyclist,"), Some("cyclist=0.25")).unwrap();
+        assert_eq!(specs, [ClassSpec::kitti("Car"), ClassSpec::with_3d_iou("Cyclist", 0.25)]);
+        assert_eq!(class_specs(&names("Car,car"), None).unwrap_err(), "--classes: class \"car\" is listed twice");
+        assert_eq!(class_specs(&names(" , "), None).unwrap_err(), "--classes: no class given");
+        assert!(class_specs(&names("Car"), Some("Van=0.5")).unwrap_err().contains("not in --classes"));
+        assert!(class_specs(&names("Car"), Some("Car=0.5,Car=0.6")).unwrap_err().starts_with("--iou: "));
+        assert_eq!(parse_score_threshold(" 0.3 "), Ok(0.3));
+        assert_eq!(parse_score_threshold("-1"), Ok(-1.0));
+        for bad in ["NaN", "nan", "inf", "-inf", "x", ""] {
+            assert!(parse_score_threshold(bad).is_err(), "{bad}");
+        }
     }
 }

@@ -31,6 +31,39 @@ pub enum EvalError {
         /// The label file that should exist.
         gt: PathBuf,
     },
+    /// `--gt` names no folder of ground-truth label files that can be understood (the message says what to give).
+    #[error("--gt {}: {msg}", path.display())]
+    GroundTruth {
+        /// The path given.
+        path: PathBuf,
+        /// What is wrong, and the path to give instead where there is one.
+        msg: String,
+    },
+    /// There is no frame to evaluate.
+    #[error("{}: {what}: nothing to evaluate", path.display())]
+    NoFrames {
+        /// The split file (or folder) that has none.
+        path: PathBuf,
+        /// Why.
+        what: String,
+    },
+    /// Not one evaluated frame has a prediction file: the predictions are elsewhere or for other frame ids.
+    #[error(
+        "{}: no prediction file for any of the {frames} frames ({files} *.txt file(s) there{}): wrong folder, or \
+         predictions for other frames? (A detector that finds nothing still writes an empty ID.txt per frame.)",
+        pred_dir.display(),
+        example.as_ref().map(|e| format!(", e.g. {e}.txt without ground truth")).unwrap_or_default()
+    )]
+    NoPredictions {
+        /// The prediction folder.
+        pred_dir: PathBuf,
+        /// Frames evaluated.
+        frames: usize,
+        /// Prediction files in the folder.
+        files: usize,
+        /// A prediction id without ground truth, if any.
+        example: Option<String>,
+    },
     /// The evaluation needs 2D boxes (2D / AOS metric, easy / moderate / hard) but an object has none.
     #[error(
         "frame {frame:?}, {side} object {index}: no 2D box, but {needed} needs one (use the \"all\" difficulty and range bins, BEV and 3D only)"

@@ -1,11 +1,14 @@
 //! Whole datasets: frames rendered in parallel (rayon) and written through crashd-io in the KITTI layout (and, for
 //! `crashd`, the native CrashD layout too); named size profiles; the generator as a `crashd_io::FrameSource`.
-//! Details: docs/SIM.md, "Module notes", `dataset`.
+//! A run writes `vfield-manifest.json` first (unfinished) and last (finished), refuses a non-empty `--out` of
+//! another run, and resumes into one of its own. Details: docs/SIM.md, "Complete datasets" and "Module notes".
 
+use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicUsize, Ordering};
 
 use crashd_io::crashd::{CarKind, CrashdCar, CrashdCategory, CrashdWriter, Intensity};
+use crashd_io::manifest::{MANIFEST_FILE, Manifest, SIM_OBJECT_TABLE};
 use crashd_io::{Calib, CameraRig, Frame, FrameMeta, FrameSource, IoError, Object};
 use rayon::prelude::*;
 
@@ -29,7 +32,48 @@ pub enum SimError {
     /// An option is out of range.
     #[error("invalid option: {0}")]
     Options(String),
+    /// The output folder holds files, and no manifest of this simulator says they are this run's.
+    #[error(
+        "{}: not empty ({found}) and not written by vfield sim (no {MANIFEST_FILE}): refusing to write a dataset \
+         into it; give a fresh --out (a folder that does not exist yet or is empty)",
+        dir.display()
+    )]
+    OutNotEmpty {
+        /// The output folder.
+        dir: PathBuf,
+        /// What is in it (an entry's name).
+        found: String,
+    },
+    /// The output folder holds the dataset of another run (other options or another version).
+    #[error(
+        "{}: holds the dataset of another run (`{theirs}`, {}), not of this one (`{ours}`): {}; give a fresh \
+         --out, or delete {} first",
+        dir.display(),
+        if *finished { "finished" } else { "unfinished" },
+        differences.join(", "),
+        dir.display()
+    )]
+    OtherRun {
+        /// The output folder.
+        dir: PathBuf,
+        /// The command of the run that wrote it.
+        theirs: String,
+        /// This run's.
+        ours: String,
+        /// The options that differ (`key: ours vs theirs`).
+        differences: Vec<String>,
+        /// Whether that run finished.
+        finished: bool,
+    },
 }
+
+/// The most frames (kitti) or scenes (crashd) one run renders: about 1.8 TB of KITTI-like frames, far more than
+/// any use; a larger `--frames` is a typo, refused before anything is allocated.
+pub const MAX_FRAMES: usize = 1_000_000;
+/// The most worker threads a run starts.
+pub const MAX_THREADS: usize = 1024;
+/// The name the manifest gives the writer.
+pub const TOOL: &str = "vfield-sim";
 
 /// Which dataset to render.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
@@ -95,6 +139,85 @@ pub struct SimOptions {
 }
 
 impl SimOptions {
+    /// The options that determine the bytes written (not `out`, not `threads`), as the manifest records them.
+    #[must_use]
+    pub fn manifest_options(&self) -> BTreeMap<String, String> {
+        let kind = match self.kind {
+            DatasetKind::Kitti => "kitti",
+            DatasetKind::Crashd => "crashd",
+        };
+        let st = &self.street;
+        [
+            ("kind", kind.to_string()),
+            ("frames", self.frames.to_string()),
+            ("seed", self.seed.to_string()),
+            ("street.max_cars", st.max_cars.to_string()),
+            ("street.rare_share", st.rare_share.to_string()),
+            ("street.max_pedestrians", st.max_pedestrians.to_string()),
+            ("street.max_cyclists", st.max_cyclists.to_string()),
+        ]
+        .into_iter()
+        .map(|(k, v)| (k.to_string(), v))
+        .collect()
+    }
+
+    /// The command that renders this set, without `--out` (a street configuration other than the default, which
+    /// only the library sets, is named as such).
+    #[must_use]
+    pub fn command(&self) -> String {
+        let kind = match self.kind {
+            DatasetKind::Kitti => "kitti",
+            DatasetKind::Crashd => "crashd",
+        };
+        let street = if self.street == StreetConfig::default() { "" } else { " (library street configuration)" };
+        format!("vfield sim {kind} --frames {} --seed {}{street}", self.frames, self.seed)
+    }
+
+    /// Frames the set holds in its KITTI layout (crashd: damaged + clean).
+    #[must_use]
+    pub fn kitti_frames(&self) -> usize {
+        match self.kind {
+            DatasetKind::Kitti => self.frames,
+            DatasetKind::Crashd => 2 * self.frames,
+        }
+    }
+
+    /// This run's manifest.
+    #[must_use]
+    pub fn manifest(&self, finished: bool, folders: BTreeMap<String, u64>) -> Manifest {
+        Manifest {
+            tool: TOOL.to_string(),
+            version: env!("CARGO_PKG_VERSION").to_string(),
+            command: self.command(),
+            options: self.manifest_options(),
+            frames: self.kitti_frames() as u64,
+            folders,
+            finished,
+        }
+    }
+
+    /// Checks the sizes: `1..=MAX_FRAMES` frames, at most [`MAX_THREADS`] threads.
+    ///
+    /// # Errors
+    /// [`SimError::Options`] naming the option and its bound.
+    pub fn validate(&self) -> Result<(), SimError> {
+        if self.frames == 0 {
+            return Err(SimError::Options("--frames must be at least 1".to_string()));
+        }
+        if self.frames > MAX_FRAMES {
+            return Err(SimError::Options(format!(
+                "--frames {} is more than the {MAX_FRAMES} frames (kitti) or scenes (crashd) one run renders",
+                self.frames
+            )));
+        }
+        if let Some(t) = self.threads
+            && t > MAX_THREADS
+        {
+            return Err(SimError::Options(format!("--threads {t} is more than {MAX_THREADS}")));
+        }
+        Ok(())
+    }
+
     /// Options of a profile.
     #[must_use]
     pub fn from_profile(kind: DatasetKind, profile: Profile, seed: u64, out: &Path) -> Self {
@@ -120,6 +243,87 @@ pub struct SimSummary {
     pub objects: usize,
     /// Objects written as DontCare (in the image, no LiDAR point).
     pub dont_care: usize,
+    /// The output folder held an earlier try of this same run (its manifest), which this run finished.
+    pub resumed: bool,
+    /// Temporary files of interrupted writes removed before rendering.
+    pub removed_temp_files: usize,
+}
+
+/// How [`prepare_out`] found the output folder.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum OutState {
+    /// Absent or empty: a fresh set.
+    Fresh,
+    /// It holds this same run (same options, same version), unfinished or finished: written again, the same
+    /// bytes; `removed_temp_files` temporary files of a killed writer were removed.
+    Resumed {
+        /// Whether that run had finished.
+        finished: bool,
+        /// Temporary files removed.
+        removed_temp_files: usize,
+    },
+}
+
+/// Decides whether `opts.out` may be written and prepares it: a missing or empty folder is fresh; a folder whose
+/// `vfield-manifest.json` is this run's (same tool, version and options) is resumed, its temporary files of
+/// interrupted writes removed; anything else is refused. Then writes the manifest with `finished: false`, so a
+/// set is marked as unfinished before its first frame.
+///
+/// # Errors
+/// [`SimError::OutNotEmpty`] for a folder of files without a manifest (or with an unreadable one),
+/// [`SimError::Options`] for a path that is a file, [`SimError::OtherRun`] for another run's set; [`SimError::Io`] for a listing or write failure.
+pub fn prepare_out(opts: &SimOptions) -> Result<OutState, SimError> {
+    let dir = &opts.out;
+    let ours = opts.manifest(false, BTreeMap::new());
+    if dir.exists() && !dir.is_dir() {
+        return Err(SimError::Options(format!("--out {}: is a file, not a folder", dir.display())));
+    }
+    let state = match std::fs::read_dir(dir) {
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => OutState::Fresh,
+        Err(e) => return Err(SimError::Io(IoError::Os { path: dir.clone(), source: e })),
+        Ok(rd) => {
+            let mut entries: Vec<String> = Vec::new();
+            for e in rd {
+                let e = e.map_err(|source| IoError::Os { path: dir.clone(), source })?;
+                let name = e.file_name().to_string_lossy().into_owned();
+                if !crashd_io::atomic::is_temp_name(&name) {
+                    entries.push(name);
+                }
+            }
+            entries.sort();
+            let manifest_path = dir.join(MANIFEST_FILE);
+            if entries.is_empty() {
+                OutState::Fresh
+            } else if !manifest_path.is_file() {
+                let shown = entries.iter().take(3).cloned().collect::<Vec<_>>().join(", ");
+                let more = if entries.len() > 3 { format!(" and {} more", entries.len() - 3) } else { String::new() };
+                return Err(SimError::OutNotEmpty { dir: dir.clone(), found: format!("{shown}{more}") });
+            } else {
+                let theirs = Manifest::read(&manifest_path).map_err(|e| SimError::OutNotEmpty {
+                    dir: dir.clone(),
+                    found: format!("its {MANIFEST_FILE} is unreadable: {e}"),
+                })?;
+                if theirs.tool != TOOL || !theirs.same_run(&ours) {
+                    return Err(SimError::OtherRun {
+                        dir: dir.clone(),
+                        theirs: theirs.command.clone(),
+                        ours: ours.command.clone(),
+                        differences: ours.differences(&theirs),
+                        finished: theirs.finished,
+                    });
+                }
+                OutState::Resumed { finished: theirs.finished, removed_temp_files: 0 }
+            }
+        }
+    };
+    // Temporary files of a killed writer (also next to a manifest that was being written) go first.
+    let removed =
+        if dir.is_dir() { crashd_io::atomic::remove_temp_files(dir, crashd_io::manifest::SURVEY_DEPTH)? } else { 0 };
+    ours.write(dir)?;
+    Ok(match state {
+        OutState::Fresh => OutState::Fresh,
+        OutState::Resumed { finished, .. } => OutState::Resumed { finished, removed_temp_files: removed },
+    })
 }
 
 /// One rendered frame.
@@ -308,24 +512,36 @@ const CSV_HEADER: &str = "frame,object,class,model,rare,damage,distance_m,points
 /// Renders and writes the dataset of `opts`; `progress(done)` is called after each frame (crashd: each scene
 /// pair), from worker threads. Frames are rendered in parallel; the bytes do not depend on the thread count.
 ///
+/// The output folder is checked and marked first ([`prepare_out`]: fresh, or an earlier try of this same run,
+/// which is written again and so finished); the manifest is rewritten with `finished: true` and the file count
+/// of every folder ([`crashd_io::manifest::survey`]) after the last file.
+///
 /// # Errors
-/// [`SimError::Io`] naming the file that failed, [`SimError::Options`] for zero frames.
+/// [`SimError::Options`] for sizes out of range ([`SimOptions::validate`]), before anything is allocated or
+/// written; [`SimError::OutNotEmpty`] / [`SimError::OtherRun`] for an output folder that is not this run's;
+/// [`SimError::Io`] naming the file that failed.
 pub fn generate(opts: &SimOptions, progress: &(dyn Fn(usize) + Sync)) -> Result<SimSummary, SimError> {
-    if opts.frames == 0 {
-        return Err(SimError::Options("--frames must be at least 1".to_string()));
-    }
+    opts.validate()?;
+    let state = prepare_out(opts)?;
     let run = || match opts.kind {
         DatasetKind::Kitti => generate_kitti(opts, progress),
         DatasetKind::Crashd => generate_crashd(opts, progress),
     };
-    match opts.threads {
+    let mut summary = match opts.threads {
         Some(t) => rayon::ThreadPoolBuilder::new()
             .num_threads(t.max(1))
             .build()
             .map_err(|e| SimError::Options(format!("cannot start {t} worker threads: {e}")))?
             .install(run),
         None => run(),
+    }?;
+    let folders = crashd_io::manifest::survey(&opts.out)?;
+    opts.manifest(true, folders).write(&opts.out)?;
+    if let OutState::Resumed { removed_temp_files, .. } = state {
+        summary.resumed = true;
+        summary.removed_temp_files = removed_temp_files;
     }
+    Ok(summary)
 }
 
 fn generate_kitti(opts: &SimOptions, progress: &(dyn Fn(usize) + Sync)) -> Result<SimSummary, SimError> {
@@ -359,7 +575,7 @@ fn generate_kitti(opts: &SimOptions, progress: &(dyn Fn(usize) + Sync)) -> Resul
     write_list(&root.join("ImageSets").join("train.txt"), &ids[..n_train])?;
     write_list(&root.join("ImageSets").join("val.txt"), &ids[n_train..])?;
     write_list(&root.join("ImageSets").join("trainval.txt"), &ids)?;
-    crashd_io::write_atomic(&root.join("sim_objects.csv"), csv.as_bytes())?;
+    crashd_io::write_atomic(&root.join(SIM_OBJECT_TABLE), csv.as_bytes())?;
     Ok(summary)
 }
 
@@ -442,7 +658,7 @@ fn generate_crashd(opts: &SimOptions, progress: &(dyn Fn(usize) + Sync)) -> Resu
         fw_d.finish()?;
         fw_c.finish()?;
     }
-    crashd_io::write_atomic(&kitti_root.join("sim_objects.csv"), csv.as_bytes())?;
+    crashd_io::write_atomic(&kitti_root.join(SIM_OBJECT_TABLE), csv.as_bytes())?;
     Ok(summary)
 }
 

@@ -1,7 +1,7 @@
 //! `vfield demo`: a self-contained look at the deformation, with no data on disk: a car-shaped cloud, a random
 //! field per Table 5 variant, and what each moved.
 
-use anyhow::{Context, Result};
+use anyhow::{Context, Result, bail};
 use nalgebra::Point3;
 use vfield_geom::field::{FieldIndex, FieldParams, Variant, VectorField};
 use vfield_geom::rng::SplitMix64;
@@ -13,9 +13,16 @@ pub struct Args {
     /// Seed of the random field and of the toy car.
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
-    /// Points on the toy car.
-    #[arg(long, default_value_t = 2000)]
+    /// Points on the toy car (1 to 1000000).
+    #[arg(long, default_value_t = 2000, value_parser = points_arg)]
     pub points: usize,
+}
+
+/// The most points of the toy car: a million points take 16 MB and a few seconds; more is a typo.
+pub const MAX_POINTS: usize = 1_000_000;
+
+fn points_arg(s: &str) -> Result<usize, String> {
+    super::sim::parse_count(s, MAX_POINTS, "points")
 }
 
 /// Points on the two faces of a box that a sensor at the origin sees, plus ground points around it.
@@ -36,8 +43,11 @@ fn toy_car(b: &Box3, n: usize, rng: &mut SplitMix64) -> Vec<[f32; 4]> {
 /// Runs the demo.
 ///
 /// # Errors
-/// Only if the default lattice cannot be built.
+/// A point count out of range, or the default lattice cannot be built.
 pub fn run(args: &Args) -> Result<()> {
+    if args.points == 0 || args.points > MAX_POINTS {
+        bail!("--points {}: expected 1 to {MAX_POINTS}", args.points);
+    }
     let mut rng = SplitMix64::new(args.seed);
     let car = Box3::new([14.0, 3.0, -0.95], [3.9, 1.6, 1.56], 0.3);
     let origin = Point3::origin();

@@ -8,7 +8,7 @@ use std::time::Instant;
 use anyhow::{Context, Result, bail};
 use vfield_eval::asr::{AsrSpec, attack_success_rate};
 use vfield_eval::breakdown::evaluate_groups;
-use vfield_eval::config::parse_iou_overrides;
+use vfield_eval::config::{class_specs, parse_score_threshold};
 use vfield_eval::counts::{TABLE12_IOUS, tp_fp_fn};
 use vfield_eval::dataset::{TwoD, load_kitti_dirs};
 use vfield_eval::diagnose::{MatchSpec, diagnose, markdown};
@@ -17,13 +17,15 @@ use vfield_eval::{ClassSpec, Difficulty, EvalConfig, Metric, PreparedFrames, rep
 /// Arguments of `vfield eval`.
 #[derive(Debug, clap::Args)]
 pub struct Args {
-    /// Ground-truth label directory (KITTI `label_2`: one `ID.txt` per frame).
+    /// Ground truth: the KITTI `label_2/` folder (one `ID.txt` per frame), or the `training/` folder or the dataset
+    /// root above it (what `vfield train` and `predict` take).
     #[arg(long)]
     pub gt: PathBuf,
     /// Prediction directory (KITTI format with a 16th score column); a missing file means no detections.
     #[arg(long)]
     pub pred: PathBuf,
-    /// Split file with one frame id per line (default: every ground-truth file).
+    /// Split file with one frame id per line, or a split name (`val`) of the dataset root's `ImageSets/` (default:
+    /// every ground-truth file).
     #[arg(long)]
     pub split: Option<PathBuf>,
     /// Classes to evaluate, comma-separated.
@@ -55,8 +57,8 @@ pub struct Args {
     /// Write per-frame TP / FP / FN lists (JSON lines; 3D overlap, moderate, or all without 2D boxes) here.
     #[arg(long)]
     pub per_frame: Option<PathBuf>,
-    /// Score threshold of the TP / FP / FN counts and the per-frame lists.
-    #[arg(long, default_value_t = 0.0)]
+    /// Score threshold of the TP / FP / FN counts and the per-frame lists (a finite number).
+    #[arg(long, default_value_t = 0.0, value_parser = parse_score_threshold)]
     pub count_score: f64,
     /// Group file: `ID GROUP [GROUP...]` per line (e.g. CrashD `normal/clean normal/linear/light/clean`); every
     /// group is evaluated on its own and reported.
@@ -68,8 +70,8 @@ pub struct Args {
     /// Predictions on the deformed input (same frame ids, same ground truth): report the ASR of `--pred` vs these.
     #[arg(long)]
     pub asr_pred: Option<PathBuf>,
-    /// Score threshold of the ASR ("found" needs a score above it).
-    #[arg(long, default_value_t = 0.1)]
+    /// Score threshold of the ASR ("found" needs a score above it; a finite number).
+    #[arg(long, default_value_t = 0.1, value_parser = parse_score_threshold)]
     pub asr_score: f64,
     /// Report where the 3D AP goes, per class: the box errors of matched detections (score >= 0.3, BEV centres
     /// within 1 m), parameter by parameter, and the BEV / 3D AP with each parameter group of the matched
@@ -81,27 +83,12 @@ pub struct Args {
     pub quiet: bool,
 }
 
-fn class_specs(a: &Args) -> Result<Vec<ClassSpec>> {
-    let overrides = match &a.iou {
-        Some(s) => parse_iou_overrides(s).map_err(anyhow::Error::msg).context("--iou")?,
-        None => Vec::new(),
-    };
-    let mut specs: Vec<ClassSpec> =
-        a.classes.iter().map(|c| c.trim()).filter(|c| !c.is_empty()).map(ClassSpec::kitti).collect();
-    if specs.is_empty() {
-        bail!("--classes: no class given");
-    }
-    for (name, iou) in overrides {
-        let Some(s) = specs.iter_mut().find(|s| s.name.eq_ignore_ascii_case(&name)) else {
-            bail!("--iou: class {name:?} is not in --classes");
-        };
-        *s = ClassSpec::with_3d_iou(&s.name, iou);
-    }
-    Ok(specs)
+fn classes(a: &Args) -> Result<Vec<ClassSpec>> {
+    class_specs(&a.classes, a.iou.as_deref()).map_err(anyhow::Error::msg)
 }
 
 fn config(a: &Args, with_2d: bool) -> Result<EvalConfig> {
-    let classes = class_specs(a)?;
+    let classes = classes(a)?;
     let mut cfg = if with_2d { EvalConfig::kitti(classes) } else { EvalConfig::without_2d(classes) };
     if let Some(ms) = &a.metrics {
         cfg.metrics = ms
@@ -118,10 +105,11 @@ fn config(a: &Args, with_2d: bool) -> Result<EvalConfig> {
     Ok(cfg)
 }
 
-/// `ID GROUP...` lines -> id -> groups.
+/// `ID GROUP...` lines -> id -> groups; a repeated id is refused, naming both lines.
 fn read_groups(path: &Path) -> Result<BTreeMap<String, Vec<String>>> {
     let text = std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
     let mut out = BTreeMap::new();
+    let mut first_line: BTreeMap<&str, usize> = BTreeMap::new();
     for (k, line) in text.lines().enumerate() {
         let mut it = line.split_whitespace();
         let Some(id) = it.next() else { continue };
@@ -129,19 +117,48 @@ fn read_groups(path: &Path) -> Result<BTreeMap<String, Vec<String>>> {
         if groups.is_empty() {
             bail!("{}:{}: expected `ID GROUP [GROUP...]`", path.display(), k + 1);
         }
+        if let Some(first) = first_line.insert(id, k + 1) {
+            bail!("{}:{}: frame id {id:?} repeats line {first}", path.display(), k + 1);
+        }
         out.insert(id.to_string(), groups);
     }
     Ok(out)
 }
 
+/// Prints what loading found besides the frames: how `--gt` was understood, the readers' warnings, predictions
+/// without ground truth.
+fn print_findings(loaded: &vfield_eval::dataset::Loaded, pred: &Path) {
+    if let Some(note) = &loaded.gt.note {
+        eprintln!("{note}");
+    }
+    if let Some(split) = &loaded.split {
+        eprintln!("split: {}", split.display());
+    }
+    for w in &loaded.warnings {
+        eprintln!("warning: {w}");
+    }
+    let orphans = &loaded.predictions_without_gt;
+    if let Some(first) = orphans.first() {
+        eprintln!(
+            "warning: {} prediction file(s) in {} have no ground truth in {} and are not evaluated, e.g. {first}.txt",
+            orphans.len(),
+            pred.display(),
+            loaded.gt.labels.display()
+        );
+    }
+}
+
 /// Runs the evaluation.
 ///
 /// # Errors
-/// Unreadable or malformed inputs (naming file:line), an unusable configuration, failing writes.
+/// Unreadable or malformed inputs (naming file:line), nothing to evaluate (no frame, an empty split, no prediction
+/// file for any frame), a `--gt` that is no label folder (naming the one to give), an unusable configuration
+/// (a class or `--iou` class given twice), failing writes.
 pub fn run(a: &Args) -> Result<()> {
     let t0 = Instant::now();
     let two_d = if a.no_2d { TwoD::No } else { TwoD::Auto };
     let mut loaded = load_kitti_dirs(&a.gt, &a.pred, a.split.as_deref(), two_d)?;
+    print_findings(&loaded, &a.pred);
     if let Some(g) = &a.groups {
         let groups = read_groups(g)?;
         for f in &mut loaded.frames {
@@ -157,9 +174,13 @@ pub fn run(a: &Args) -> Result<()> {
     let t_eval = t1.elapsed().as_secs_f64();
 
     let mut md = String::new();
+    let orphans = match loaded.predictions_without_gt.len() {
+        0 => String::new(),
+        n => format!(" {n} prediction file(s) without ground truth (not evaluated)."),
+    };
     md.push_str(&format!(
-        "# vfield eval\n\nGround truth `{}`, predictions `{}`: {} frames, {} without a prediction file (no detections).{}\n\n",
-        a.gt.display(),
+        "# vfield eval\n\nGround truth `{}`, predictions `{}`: {} frames, {} without a prediction file (no detections).{orphans}{}\n\n",
+        loaded.gt.labels.display(),
         a.pred.display(),
         loaded.frames.len(),
         loaded.missing_predictions.len(),
@@ -232,7 +253,15 @@ pub fn run(a: &Args) -> Result<()> {
     }
 
     if let Some(deformed_dir) = &a.asr_pred {
-        let deformed = load_kitti_dirs(&a.gt, deformed_dir, a.split.as_deref(), two_d)?;
+        let deformed = load_kitti_dirs(&a.gt, deformed_dir, a.split.as_deref(), two_d)
+            .with_context(|| format!("--asr-pred {}", deformed_dir.display()))?;
+        if let Some(first) = deformed.predictions_without_gt.first() {
+            eprintln!(
+                "warning: {} prediction file(s) in {} have no ground truth and are not evaluated, e.g. {first}.txt",
+                deformed.predictions_without_gt.len(),
+                deformed_dir.display()
+            );
+        }
         for c in &cfg.classes {
             let spec = AsrSpec { class: c.name.clone(), iou_3d: 0.7, score_threshold: a.asr_score };
             let r = attack_success_rate(&loaded.frames, &deformed.frames, &spec)?;

@@ -1,6 +1,7 @@
 //! `vfield inspect PATH... [--json]`: detects the dataset layout, loads every frame and prints what it holds and
 //! every problem found; exits non-zero when a file failed to parse. Several paths are the roots of one CrashD set
-//! (its two downloads). The work is `crashd_io::inspect`.
+//! (its two downloads). The work is `crashd_io::inspect`; a `vfield sim` set that is unfinished or was changed
+//! after it finished is among the warnings (`crashd_io::manifest`).
 
 use std::path::PathBuf;
 
@@ -51,12 +52,32 @@ pub fn run(args: &Args) -> Result<()> {
         println!("{}", serde_json::to_string(&report)?);
     } else {
         print!("{}", text(&report, &shown.join(", ")));
+        for p in &args.paths {
+            if let Some(line) = manifest_line(p) {
+                println!("{line}");
+            }
+        }
     }
     if !report.problems.is_empty() {
         let files: Vec<&str> = report.problems.iter().map(|p| p.file.as_str()).collect();
         bail!("{} file(s) failed to parse: {}", files.len(), files.join(", "));
     }
     Ok(())
+}
+
+/// What the dataset's manifest says, in one line (its problems are among the report's warnings).
+fn manifest_line(path: &std::path::Path) -> Option<String> {
+    let file = crashd_io::manifest::find_manifest(path)?;
+    let m = crashd_io::manifest::Manifest::read(&file).ok()?;
+    let state = if m.finished { "finished" } else { "UNFINISHED" };
+    Some(format!(
+        "manifest: {} ({} {}, `{}`, {} frames, {state})",
+        file.display(),
+        m.tool,
+        m.version,
+        m.command,
+        m.frames
+    ))
 }
 
 fn text(r: &InspectReport, path: &str) -> String {

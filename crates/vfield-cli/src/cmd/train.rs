@@ -8,7 +8,7 @@ use std::path::{Path, PathBuf};
 use anyhow::{Context, Result};
 use vfield_detect::Config;
 use vfield_detect::data::{LoadOptions, Loaded, load};
-use vfield_detect::run::train::{EpochMetrics, StepProgress, TrainObserver, TrainOptions, train};
+use vfield_detect::run::train::{EpochMetrics, ExistingRun, StepProgress, TrainObserver, TrainOptions, train};
 
 /// Arguments of `vfield train`.
 #[derive(Debug, clap::Args)]
@@ -20,9 +20,24 @@ pub struct Args {
     /// KITTI format, or CrashD.
     #[arg(long)]
     pub data: PathBuf,
-    /// Run directory (created; an existing run with the same config resumes).
+    /// Run directory (created). One that already holds a run is refused unless `--resume` is given.
     #[arg(long)]
     pub out: PathBuf,
+    /// Continue the run in `--out` where its last checkpoint left it (a finished run is left as it is; with a
+    /// larger `--epochs` it is extended). Without a run there, training starts fresh.
+    #[arg(long)]
+    pub resume: bool,
+    /// Epochs to train (`train.epochs` of the config).
+    #[arg(long)]
+    pub epochs: Option<usize>,
+    /// Frames per batch (`train.batch_size` of the config).
+    #[arg(long)]
+    pub batch_size: Option<usize>,
+    /// Override one config value, as mmdetection3d's `--cfg-options`: a dotted key and a TOML value, e.g.
+    /// `--set train.lr_max=0.001 --set data.val_split=test --set augment.3.range=[0.9,1.1]`. Repeatable; an
+    /// unknown key is an error. Applied before `--epochs` and `--batch-size`.
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    pub set: Vec<String>,
     /// Backend: `flex` (CPU, default) or `wgpu` (needs the `wgpu` feature).
     #[arg(long, default_value = "flex")]
     pub device: String,
@@ -178,8 +193,16 @@ fn epoch_line(m: &EpochMetrics) -> String {
     )
 }
 
+/// The config of `--config` with the command line's `--set`, `--epochs` and `--batch-size` applied.
+fn resolved_config(a: &Args) -> Result<Config> {
+    let mut sets = a.set.clone();
+    sets.extend(a.epochs.map(|n| format!("train.epochs={n}")));
+    sets.extend(a.batch_size.map(|n| format!("train.batch_size={n}")));
+    Ok(load_config(&a.config)?.with_overrides(&sets)?)
+}
+
 pub fn run(a: &Args) -> Result<()> {
-    let cfg = load_config(&a.config)?;
+    let cfg = resolved_config(a)?;
     let classes = cfg.model.class_names();
     let base = Frames {
         split: &cfg.data.train_split,
@@ -210,6 +233,7 @@ pub fn run(a: &Args) -> Result<()> {
     let opts = TrainOptions {
         device: device(&a.device)?.autodiff(),
         data_source: format!("{} (split `{}`)", a.data.display(), cfg.data.train_split),
+        existing: if a.resume { ExistingRun::Resume } else { ExistingRun::Refuse },
         ..TrainOptions::flex()
     };
     let mut progress = Progress::new(a.quiet);

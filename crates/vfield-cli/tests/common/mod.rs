@@ -13,6 +13,13 @@ pub fn vfield(args: &[&str]) -> String {
     text
 }
 
+/// `vfield ARGS` that must fail; returns its stderr.
+pub fn fails(args: &[&str]) -> String {
+    let out = Command::new(env!("CARGO_BIN_EXE_vfield")).args(args).output().unwrap();
+    assert!(!out.status.success(), "vfield {args:?} succeeded:\n{}", String::from_utf8_lossy(&out.stdout));
+    String::from_utf8_lossy(&out.stderr).into_owned()
+}
+
 /// The tiny profile with `epochs` epochs and the simulator's train / val splits, written to `dir/tiny.toml`.
 pub fn tiny_config(dir: &Path, epochs: usize) -> PathBuf {
     let cfg = dir.join("tiny.toml");
@@ -20,9 +27,7 @@ pub fn tiny_config(dir: &Path, epochs: usize) -> PathBuf {
         Path::new(env!("CARGO_MANIFEST_DIR")).join("../vfield-detect/configs/pointpillars_tiny.toml"),
     )
     .unwrap()
-    .replace("epochs = 30", &format!("epochs = {epochs}"))
-    .replace("train_split = \"\"", "train_split = \"train\"")
-    .replace("val_split = \"\"", "val_split = \"val\"");
+    .replace("epochs = 30", &format!("epochs = {epochs}"));
     std::fs::write(&cfg, text).unwrap();
     cfg
 }

@@ -53,6 +53,16 @@ pub enum TrainError {
     /// The training set is empty.
     #[error("no training frames")]
     NoData,
+    /// The run directory holds a run and the caller did not ask to resume it ([`ExistingRun::Refuse`]).
+    #[error("{path}: the directory holds a run ({epochs_done} of {planned_epochs} epochs done)")]
+    Exists {
+        /// The run directory.
+        path: PathBuf,
+        /// Epochs that run has done.
+        epochs_done: usize,
+        /// Epochs it plans.
+        planned_epochs: usize,
+    },
     /// The loss became NaN or infinite.
     #[error("epoch {epoch}, step {step}: the loss is not finite ({loss})")]
     Diverged {
@@ -166,6 +176,17 @@ pub struct TrainOptions {
     pub stop_after_epochs: Option<usize>,
     /// How the caller names the training data (recorded in `state.json` with the hash of the frames' ids).
     pub data_source: String,
+    /// What to do with a run already in the run directory.
+    pub existing: ExistingRun,
+}
+
+/// What [`Trainer::open`] does with a run directory that already holds a run.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum ExistingRun {
+    /// Resume it (a finished one is left as it is), or extend it when only `train.epochs` grew.
+    Resume,
+    /// Refuse it with [`TrainError::Exists`] (`vfield train` without `--resume`).
+    Refuse,
 }
 
 impl TrainOptions {
@@ -177,6 +198,7 @@ impl TrainOptions {
             externals: Vec::new(),
             stop_after_epochs: None,
             data_source: "<memory>".to_string(),
+            existing: ExistingRun::Resume,
         }
     }
 }
@@ -366,12 +388,45 @@ impl<'a> Trainer<'a> {
         };
         let data = DataIdentity::of(&opts.data_source, train);
         if state_path.exists() {
-            let saved = Config::load(&cfg_path)?;
-            if saved != *cfg {
-                return Err(run_err(&cfg_path, "the run directory holds a different configuration; use a new --out"));
-            }
             let text = std::fs::read_to_string(&state_path).map_err(|e| run_err(&state_path, e))?;
             state = serde_json::from_str(&text).map_err(|e| run_err(&state_path, e))?;
+            if opts.existing == ExistingRun::Refuse {
+                let planned_epochs = if state.planned_epochs == 0 { cfg.train.epochs } else { state.planned_epochs };
+                return Err(TrainError::Exists {
+                    path: run_dir.to_path_buf(),
+                    epochs_done: state.epochs_done,
+                    planned_epochs,
+                });
+            }
+            let saved = Config::load(&cfg_path)?;
+            if saved != *cfg {
+                let mut same_but_epochs = saved.clone();
+                same_but_epochs.train.epochs = cfg.train.epochs;
+                if same_but_epochs != *cfg {
+                    return Err(run_err(
+                        &cfg_path,
+                        "the run directory holds a different configuration (only train.epochs may change, to \
+                         extend a run); use a new --out",
+                    ));
+                }
+                if cfg.train.epochs < state.epochs_done {
+                    return Err(run_err(
+                        &cfg_path,
+                        format!(
+                            "the run has done {} epochs; train.epochs = {} cannot shorten it",
+                            state.epochs_done, cfg.train.epochs
+                        ),
+                    ));
+                }
+                // Extending (or re-planning) the run: the schedule now spans the new epochs from the step it is at,
+                // and the final weights of the shorter run are no longer final (its last checkpoint keeps them).
+                state.planned_epochs = cfg.train.epochs;
+                let final_weights = run_dir.join("model.bpk");
+                if final_weights.exists() {
+                    std::fs::remove_file(&final_weights).map_err(|e| run_err(&final_weights, e))?;
+                }
+                cfg.save(&cfg_path)?;
+            }
             if let Some(old) = &state.data
                 && (old.frames, &old.ids_sha256) != (data.frames, &data.ids_sha256)
             {
