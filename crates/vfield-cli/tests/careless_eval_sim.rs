@@ -12,20 +12,10 @@ use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 use std::time::{Duration, Instant};
 
-use common::vfield;
+use common::{fails, vfield};
 
 fn run(args: &[&str]) -> Output {
     Command::new(env!("CARGO_BIN_EXE_vfield")).args(args).output().unwrap()
-}
-
-/// `vfield ARGS` that must fail cleanly (an error, not a panic or an abort); returns stderr.
-fn fails(args: &[&str]) -> String {
-    let out = run(args);
-    let stderr = String::from_utf8_lossy(&out.stderr).into_owned();
-    assert!(!out.status.success(), "vfield {args:?} succeeded:\n{}", String::from_utf8_lossy(&out.stdout));
-    assert!(out.status.code().is_some(), "vfield {args:?} was killed by a signal:\n{stderr}");
-    assert!(!stderr.contains("panicked"), "vfield {args:?} panicked:\n{stderr}");
-    stderr
 }
 
 fn s(p: &Path) -> &str {

@@ -45,12 +45,18 @@ fn bench(c: &mut Criterion) {
         let mut adam: Vec<AdamState> = (0..12).map(|_| AdamState::new(index.lattice().len())).collect();
         let spec = AdvLossSpec { min_score: 0.0, class: 0 };
         let adam_cfg = AdamConfig::default();
-        eprintln!("{profile}: {} points, {} cars deformed in {} groups", s.points.len(), scenes[0].targets.len(), {
-            let mut g: Vec<usize> = scenes[0].targets.iter().map(|t| t.group).collect();
-            g.sort_unstable();
-            g.dedup();
-            g.len()
-        });
+        let moved: usize = scenes[0].targets.iter().map(|t| t.plan.len()).sum();
+        eprintln!(
+            "{profile}: {} points ({moved} in the deformed cars), {} cars deformed in {} groups",
+            s.points.len(),
+            scenes[0].targets.len(),
+            {
+                let mut g: Vec<usize> = scenes[0].targets.iter().map(|t| t.group).collect();
+                g.sort_unstable();
+                g.dedup();
+                g.len()
+            }
+        );
         group.bench_function(format!("{profile}/field step (forward, backward to displacements, vjp, adam)"), |b| {
             b.iter(|| field_step(&frozen, &batch, &mut fields, &mut adam, &spec, &adam_cfg, params.eps).unwrap());
         });

@@ -13,11 +13,14 @@ pub fn vfield(args: &[&str]) -> String {
     text
 }
 
-/// `vfield ARGS` that must fail; returns its stderr.
+/// `vfield ARGS` that must fail cleanly (an error, not a panic or an abort); returns its stderr.
 pub fn fails(args: &[&str]) -> String {
     let out = Command::new(env!("CARGO_BIN_EXE_vfield")).args(args).output().unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr).into_owned();
     assert!(!out.status.success(), "vfield {args:?} succeeded:\n{}", String::from_utf8_lossy(&out.stdout));
-    String::from_utf8_lossy(&out.stderr).into_owned()
+    assert!(out.status.code().is_some(), "vfield {args:?} was killed by a signal:\n{stderr}");
+    assert!(!stderr.contains("panicked"), "vfield {args:?} panicked:\n{stderr}");
+    stderr
 }
 
 /// The tiny profile with `epochs` epochs and the simulator's train / val splits, written to `dir/tiny.toml`.

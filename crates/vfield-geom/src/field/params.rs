@@ -37,7 +37,8 @@ impl Aggregation {
         }
     }
 
-    /// Parses [`Self::name`]; `distance` is accepted for the inverse-distance default.
+    /// Parses [`Self::name`]. `distance` names exactly one formula, the inverse-distance weighting (the default):
+    /// the printed formula, `distance-literal`, measured far worse (docs/METHOD.md, "Aggregation").
     #[must_use]
     pub fn from_name(s: &str) -> Option<Self> {
         Some(match s {
@@ -210,5 +211,8 @@ mod tests {
         for a in Aggregation::ALL {
             assert_eq!(Aggregation::from_name(a.name()), Some(a));
         }
+        // `distance` is one formula: the default, inverse-distance weighting.
+        assert_eq!(Aggregation::from_name("distance"), Some(Aggregation::InverseDistance));
+        assert_eq!(FieldParams::default().aggregation, Aggregation::InverseDistance);
     }
 }
