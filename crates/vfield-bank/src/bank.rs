@@ -257,11 +257,8 @@ impl FieldBank {
     /// lattice, vectors that are not finite or exceed eps.
     pub fn from_bytes(bytes: &[u8], path: &Path) -> Result<Self, BankError> {
         let (strings, tensors) = from_bytes(bytes, path)?;
-        let meta = BankMeta::from_strings(&strings).map_err(|(key, message)| BankError::Metadata {
-            path: path.into(),
-            key,
-            message,
-        })?;
+        let meta = BankMeta::from_strings(&strings)
+            .map_err(|crate::MetaError { key, message }| BankError::Metadata { path: path.into(), key, message })?;
         let lattice = Lattice::new(&meta.params).map_err(|source| BankError::Field { path: path.into(), source })?;
         let r = lattice.len();
         let (g, n) = (meta.groups(), meta.variants);

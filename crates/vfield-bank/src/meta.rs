@@ -138,52 +138,52 @@ impl BankMeta {
         m
     }
 
-    /// Parses [`Self::to_strings`]; `Err` names the key and what is wrong with it.
+    /// Parses [`Self::to_strings`].
     ///
     /// # Errors
-    /// `(key, message)` of the first missing or malformed entry.
-    pub fn from_strings(m: &std::collections::HashMap<String, String>) -> Result<Self, (String, String)> {
-        let get = |k: &str| m.get(k).ok_or_else(|| (k.to_string(), "missing".to_string()));
-        let parse = |k: &str| -> Result<f64, (String, String)> {
+    /// [`MetaError`] naming the first missing or malformed key and what is wrong with it.
+    pub fn from_strings(m: &std::collections::HashMap<String, String>) -> Result<Self, MetaError> {
+        let get = |k: &str| m.get(k).ok_or_else(|| MetaError::new(k, "missing".to_string()));
+        let parse = |k: &str| -> Result<f64, MetaError> {
             let v = get(k)?;
-            v.parse::<f64>().map_err(|e| (k.to_string(), format!("`{v}` is not a number: {e}")))
+            v.parse::<f64>().map_err(|e| MetaError::new(k, format!("`{v}` is not a number: {e}")))
         };
-        let parse_usize = |k: &str| -> Result<usize, (String, String)> {
+        let parse_usize = |k: &str| -> Result<usize, MetaError> {
             let v = get(k)?;
-            v.parse::<usize>().map_err(|e| (k.to_string(), format!("`{v}` is not a count: {e}")))
+            v.parse::<usize>().map_err(|e| MetaError::new(k, format!("`{v}` is not a count: {e}")))
         };
-        let parse_bool = |k: &str| -> Result<bool, (String, String)> {
+        let parse_bool = |k: &str| -> Result<bool, MetaError> {
             let v = get(k)?;
-            v.parse::<bool>().map_err(|e| (k.to_string(), format!("`{v}` is not true/false: {e}")))
+            v.parse::<bool>().map_err(|e| MetaError::new(k, format!("`{v}` is not true/false: {e}")))
         };
         // Lists of numbers are parsed number by number with Rust's correctly rounded parser (serde_json's default
         // float parser may be off by an ulp, and a bank must read back bit for bit).
-        let parse_list = |k: &str| -> Result<Vec<Option<f64>>, (String, String)> {
+        let parse_list = |k: &str| -> Result<Vec<Option<f64>>, MetaError> {
             let v = get(k)?;
-            number_list(v).map_err(|m| (k.to_string(), m))
+            number_list(v).map_err(|m| MetaError::new(k, m))
         };
-        let floats = |k: &str| -> Result<Vec<f64>, (String, String)> {
+        let floats = |k: &str| -> Result<Vec<f64>, MetaError> {
             parse_list(k)?
                 .into_iter()
-                .map(|x| x.ok_or_else(|| (k.to_string(), "null in a list of numbers".into())))
+                .map(|x| x.ok_or_else(|| MetaError::new(k, "null in a list of numbers")))
                 .collect()
         };
         if get("format")? != "vfield-bank" {
-            return Err(("format".into(), format!("`{}` is not a vfield bank", get("format")?)));
+            return Err(MetaError::new("format", format!("`{}` is not a vfield bank", get("format")?)));
         }
         let version = parse_usize("format_version")?;
         if version != FORMAT_VERSION as usize {
-            return Err((
-                "format_version".into(),
+            return Err(MetaError::new(
+                "format_version",
                 format!("version {version}; this build reads version {FORMAT_VERSION}"),
             ));
         }
         let agg = get("aggregation")?;
-        let aggregation =
-            Aggregation::from_name(agg).ok_or_else(|| ("aggregation".to_string(), format!("unknown mode `{agg}`")))?;
+        let aggregation = Aggregation::from_name(agg)
+            .ok_or_else(|| MetaError::new("aggregation", format!("unknown mode `{agg}`")))?;
         let default_box: [f64; 3] = floats("default_box")?
             .try_into()
-            .map_err(|v: Vec<f64>| ("default_box".to_string(), format!("{} numbers, expected [l, w, h]", v.len())))?;
+            .map_err(|v: Vec<f64>| MetaError::new("default_box", format!("{} numbers, expected [l, w, h]", v.len())))?;
         let params = FieldParams {
             t: parse("t")?,
             default_box,
@@ -196,20 +196,20 @@ impl BankMeta {
         };
         let by_name = get("grouping")?;
         let by = Self::group_by_from_name(by_name)
-            .ok_or_else(|| ("grouping".to_string(), format!("unknown grouping `{by_name}`")))?;
+            .ok_or_else(|| MetaError::new("grouping", format!("unknown grouping `{by_name}`")))?;
         let edges = floats("bin_edges")?;
         let seeds = get("seeds").and_then(|v| {
             let t = v.trim().trim_start_matches('[').trim_end_matches(']');
             t.split(',')
                 .filter(|x| !x.trim().is_empty())
-                .map(|x| x.trim().parse::<u64>().map_err(|e| ("seeds".to_string(), format!("`{x}`: {e}"))))
+                .map(|x| x.trim().parse::<u64>().map_err(|e| MetaError::new("seeds", format!("`{x}`: {e}"))))
                 .collect::<Result<Vec<u64>, _>>()
         })?;
         let epochs = floats("epochs")?;
         let l_adv = floats("final_l_adv")?;
         let asr = parse_list("final_asr")?;
         if [epochs.len(), l_adv.len(), asr.len()].iter().any(|&n| n != seeds.len()) {
-            return Err(("seeds".into(), "seeds, epochs, final_l_adv and final_asr differ in length".into()));
+            return Err(MetaError::new("seeds", "seeds, epochs, final_l_adv and final_asr differ in length"));
         }
         let stats = (0..seeds.len())
             .map(|i| VariantStats {
@@ -234,6 +234,23 @@ impl BankMeta {
             stats,
             learn_config: get("learn_config")?.clone(),
         })
+    }
+}
+
+/// A missing or malformed metadata entry (the reader of a file turns it into [`crate::BankError::Metadata`],
+/// which adds the file).
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[error("metadata `{key}`: {message}")]
+pub struct MetaError {
+    /// The key.
+    pub key: String,
+    /// What is wrong with it.
+    pub message: String,
+}
+
+impl MetaError {
+    fn new(key: &str, message: impl Into<String>) -> Self {
+        Self { key: key.to_string(), message: message.into() }
     }
 }
 
@@ -277,6 +294,6 @@ mod tests {
         assert!(number_list("1, 2").is_err());
         let mut bad = strings.clone();
         bad.insert("format_version".into(), "7".into());
-        assert_eq!(BankMeta::from_strings(&bad).unwrap_err().0, "format_version");
+        assert_eq!(BankMeta::from_strings(&bad).unwrap_err().key, "format_version");
     }
 }

@@ -115,7 +115,7 @@ impl Shard {
             .remove("shard_variants")
             .ok_or_else(|| meta_err("shard_variants", "missing".into()))
             .and_then(|t| serde_json::from_str(&t).map_err(|e| meta_err("shard_variants", e.to_string())))?;
-        let meta = BankMeta::from_strings(&strings).map_err(|(k, m)| meta_err(&k, m))?;
+        let meta = BankMeta::from_strings(&strings).map_err(|e| meta_err(&e.key, e.message))?;
         let g = meta.groups();
         let t = tensors.iter().find(|t| t.name == "fields").ok_or_else(|| BankError::Tensor {
             path: path.into(),

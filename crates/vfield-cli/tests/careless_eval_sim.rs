@@ -18,6 +18,13 @@ fn run(args: &[&str]) -> Output {
     Command::new(env!("CARGO_BIN_EXE_vfield")).args(args).output().unwrap()
 }
 
+/// `vfield predict` on `data` with a run directory that does not exist: it opens the data (so the loader's
+/// warnings are printed) and then fails; returns its stderr.
+fn predict_without_a_run(tmp: &Path, data: &Path) -> String {
+    let (run, out) = (tmp.join("no_run"), tmp.join("p"));
+    fails(&["predict", "--run", s(&run), "--data", s(data), "--out", s(&out)])
+}
+
 fn s(p: &Path) -> &str {
     p.to_str().unwrap()
 }
@@ -195,15 +202,7 @@ fn sim_refuses_a_foreign_or_other_out_and_readers_see_a_changed_set() {
     std::fs::remove_file(velodyne.join("000001.bin")).unwrap();
     let text = stdout_of(&["inspect", s(&data)]);
     assert!(text.contains("training/velodyne/ holds 1 files, the manifest counts 2"), "{text}");
-    let e = fails(&[
-        "predict",
-        "--run",
-        s(&tmp.path().join("no_run")),
-        "--data",
-        s(&data),
-        "--out",
-        s(&tmp.path().join("p")),
-    ]);
+    let e = predict_without_a_run(tmp.path(), &data);
     assert!(e.contains("warning: ") && e.contains("training/velodyne/ holds 1 files, the manifest counts 2"), "{e}");
 }
 
@@ -237,15 +236,7 @@ fn a_killed_sim_is_marked_unfinished_and_a_rerun_finishes_it() {
     );
     assert!(text.contains("temporary file(s) of an interrupted write"), "{text}");
     assert!(text.contains("frames, UNFINISHED)"), "{text}");
-    let e = fails(&[
-        "predict",
-        "--run",
-        s(&tmp.path().join("no_run")),
-        "--data",
-        s(&data),
-        "--out",
-        s(&tmp.path().join("p")),
-    ]);
+    let e = predict_without_a_run(tmp.path(), &data);
     assert!(e.contains("warning: ") && e.contains("unfinished dataset"), "{e}");
 
     // the same command (another thread count changes no byte) finishes it and removes the temporary files

@@ -4,27 +4,13 @@
 //! first as unfinished and last as finished with the file count of every folder.
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
-use std::collections::BTreeMap;
+mod common;
+
 use std::path::Path;
 
+use common::files;
 use crashd_io::manifest::{MANIFEST_FILE, Manifest, completeness_warnings, survey};
 use vfield_sim::dataset::{self, DatasetKind, MAX_FRAMES, MAX_THREADS, OutState, Profile, SimError, SimOptions};
-
-fn files(root: &Path) -> BTreeMap<String, Vec<u8>> {
-    let mut out = BTreeMap::new();
-    let mut stack = vec![root.to_path_buf()];
-    while let Some(d) = stack.pop() {
-        for e in std::fs::read_dir(&d).unwrap() {
-            let p = e.unwrap().path();
-            if p.is_dir() {
-                stack.push(p);
-            } else {
-                out.insert(p.strip_prefix(root).unwrap().to_string_lossy().into_owned(), std::fs::read(&p).unwrap());
-            }
-        }
-    }
-    out
-}
 
 fn opts(kind: DatasetKind, frames: usize, out: &Path) -> SimOptions {
     SimOptions { frames, ..SimOptions::from_profile(kind, Profile::Smoke, 3, out) }

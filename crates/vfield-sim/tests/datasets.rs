@@ -2,9 +2,9 @@
 //! was rendered; the same seed writes the same bytes whatever the thread count.
 #![allow(clippy::unwrap_used, clippy::expect_used)] // test helpers outside #[test] functions
 
-use std::collections::BTreeMap;
-use std::path::Path;
+mod common;
 
+use common::files;
 use crashd_io::crashd::{CrashdDir, CrashdOptions};
 use crashd_io::{FrameSource, KittiDir, KittiOptions};
 use vfield_sim::dataset::{
@@ -12,23 +12,6 @@ use vfield_sim::dataset::{
     render_kitti_frame,
 };
 use vfield_sim::scene::StreetConfig;
-
-fn files(root: &Path) -> BTreeMap<String, Vec<u8>> {
-    let mut out = BTreeMap::new();
-    let mut stack = vec![root.to_path_buf()];
-    while let Some(d) = stack.pop() {
-        for e in std::fs::read_dir(&d).unwrap() {
-            let p = e.unwrap().path();
-            if p.is_dir() {
-                stack.push(p);
-            } else {
-                let rel = p.strip_prefix(root).unwrap().to_string_lossy().into_owned();
-                out.insert(rel, std::fs::read(&p).unwrap());
-            }
-        }
-    }
-    out
-}
 
 #[test]
 fn kitti_smoke_dataset_reads_back_exactly() {
