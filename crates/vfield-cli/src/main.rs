@@ -54,8 +54,11 @@ enum Command {
     Learn(Box<cmd::learn::Args>),
     /// Inspect a field bank, or merge the shards of a sharded `vfield learn`.
     Bank(cmd::bank::Args),
-    /// Deform a split with a bank and write the detector's predictions on it (for `vfield eval --asr-pred`).
+    /// Attack a split (a bank's fields, or a baseline of Table 1) and write the detector's predictions on it (for
+    /// `vfield eval --asr-pred`).
     Attack(Box<cmd::attack::Args>),
+    /// Dataset statistics: `sizes`, the mean box sizes of two datasets and the SN delta.
+    Stats(cmd::stats::Args),
 }
 
 fn main() -> ExitCode {
@@ -71,6 +74,7 @@ fn main() -> ExitCode {
         Command::Learn(a) => cmd::learn::run(&a),
         Command::Bank(a) => cmd::bank::run(&a),
         Command::Attack(a) => cmd::attack::run(&a),
+        Command::Stats(a) => cmd::stats::run(&a),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

@@ -93,7 +93,52 @@ fn learn_inspect_shard_merge_attack() {
         serde_json::from_str(&std::fs::read_to_string(attacked.join("manifest.json")).unwrap()).unwrap();
     let val = std::fs::read_to_string(st.data.join("ImageSets/val.txt")).unwrap();
     assert_eq!(manifest["frames"].as_array().unwrap().len(), val.lines().count());
-    assert_eq!(std::fs::read_dir(&attacked).unwrap().count(), val.lines().count() + 1);
+    // A result file per frame, the manifest and attack.json.
+    assert_eq!(std::fs::read_dir(&attacked).unwrap().count(), val.lines().count() + 2);
+
+    // A baseline of Table 1, learned on the split it attacks: predictions, manifest, the ASR with the time per
+    // object, and its examples cached; a rerun reuses every one of them.
+    let removal = st.dir.join("removal");
+    let cache = st.dir.join("examples");
+    let args = [
+        "attack",
+        "--run",
+        s(&st.run),
+        "--method",
+        "removal",
+        "--iterations",
+        "2",
+        "--data",
+        s(&st.data),
+        "--cache",
+        s(&cache),
+        "--out",
+        s(&removal),
+    ];
+    let out = vfield(&args);
+    assert!(out.contains("ASR = ") && out.contains("s per object"), "{out}");
+    let report: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(removal.join("attack.json")).unwrap()).unwrap();
+    assert_eq!(report["method"], "removal");
+    assert_eq!(report["budget"]["iterations"], 2);
+    assert!(report["seconds_per_object"].as_f64().unwrap() > 0.0);
+    let again = vfield(&args);
+    assert!(again.contains(&format!("0 frames attacked now, {} reused", val.lines().count())), "{again}");
+    // --bank belongs to --method vfield.
+    let err = common::fails(&[
+        "attack",
+        "--run",
+        s(&st.run),
+        "--method",
+        "l2",
+        "--bank",
+        s(&bank),
+        "--data",
+        s(&st.data),
+        "--out",
+        s(&removal),
+    ]);
+    assert!(err.contains("--bank is for --method vfield"), "{err}");
 }
 
 /// The shards as a Slurm array job (`sbatch --array=0-1 --wait`), each task finding its shard in

@@ -19,7 +19,7 @@ use vfield_core::loss::AdvLossSpec;
 use vfield_core::scenes::plan_scenes;
 use vfield_detect::targets::GtBox;
 use vfield_detect::{Config, Frozen, PointBatch, PointPillars};
-use vfield_geom::{Bins, FieldIndex, FieldParams};
+use vfield_geom::{Bins, FieldIndex, FieldParams, VectorField};
 
 fn bench(c: &mut Criterion) {
     keep_freed_memory();
@@ -72,6 +72,30 @@ fn bench(c: &mut Criterion) {
                 model = optim.step(1e-4, model.clone(), grads);
             });
         });
+
+        // The 3D-VField augmentation step of the training pipeline on the same frame, side by side with the
+        // train step of one frame it rides on (the bound: at most 2 % of it): a 12 x 6 bank of random
+        // fields loaded from disk as the config's `vfield` step does, one object per scene. The clone of the
+        // sample is measured alone too (the pipeline clones every sample anyway).
+        let dir = tempfile::tempdir().unwrap();
+        let bank_path = dir.path().join("bank.safetensors");
+        let bank_fields = (0..72).map(|i| VectorField::random_uniform(index.lattice(), 0.3, i)).collect();
+        let meta = vfield_bank::BankMeta::new(params, Bins::relative_rotation(12), 6, "Car");
+        vfield_bank::FieldBank::new(meta, bank_fields).unwrap().save(&bank_path).unwrap();
+        let steps = [vfield_detect::config::AugmentStep::Vfield { bank: bank_path, fraction: None }];
+        let grid = model.meta().grid;
+        let aug =
+            vfield_detect::augment::Augmentor::new(&steps, grid, &cfg.model.class_names(), None, Vec::new()).unwrap();
+        let mut seed = 0u64;
+        group.bench_function(format!("{profile}/augment: vfield step (one object, incl. the sample clone)"), |b| {
+            b.iter(|| {
+                let mut x = s.clone();
+                seed += 1;
+                aug.apply(&mut x, seed).unwrap();
+                x
+            });
+        });
+        group.bench_function(format!("{profile}/augment: the sample clone alone"), |b| b.iter(|| s.clone()));
     }
     group.finish();
 }

@@ -11,8 +11,12 @@
 //! | [`adam`] | Adam on the host with the L-inf projection (the PGD step) |
 //! | [`learn`] | the learner: variants, epochs, checkpoints and resumption, shards |
 //! | [`attack`] | deforming a split with fields or a bank, and the ASR |
+//! | [`baselines`] | the sample-specific attacks of Table 1 (iterative gradient L2, Chamfer, generation, removal) |
+//! | [`adversarial`] | their examples cached per training frame, and the pipeline step that swaps them in |
 pub mod adam;
+pub mod adversarial;
 pub mod attack;
+pub mod baselines;
 pub mod config;
 pub mod learn;
 pub mod loss;

@@ -539,6 +539,44 @@ pub enum AugmentStep {
         /// The name the caller registers the step under.
         name: String,
     },
+    /// The 3D-VField augmentation (paper Sec. 3.3): objects of the bank's class with at least the bank's
+    /// `min_points` points are deformed by a random variant of the field of their group, sliding their points
+    /// along the sensor's rays. By default one random object per scene; `fraction` deforms each eligible object
+    /// with that probability instead (supp. Table 8).
+    Vfield {
+        /// The field bank (safetensors, `vfield learn`'s output); a relative path is relative to the working
+        /// directory of the process that trains.
+        bank: std::path::PathBuf,
+        /// Deform each eligible object with this probability instead of one object per scene.
+        #[serde(default, skip_serializing_if = "Option::is_none")]
+        fraction: Option<f64>,
+    },
+    /// Statistical normalisation (SN, Wang et al. 2020): every box of `class` and its points resized by
+    /// `delta = target mean (l, w, h) - source mean` (`vfield stats sizes` computes it from two datasets' labels).
+    Sn {
+        /// The class whose boxes are resized.
+        class: String,
+        /// `(dl, dw, dh)`, metres.
+        delta: [f64; 3],
+    },
+    /// A sample-specific adversarial example of the training frame (a baseline of Table 1) in place of its clean
+    /// objects, from a cache that the caller prepares against a frozen detector (`vfield train` does, through
+    /// vfield-core); registered as the external step `adversarial:<method>`. It must come before GT sampling:
+    /// the cached examples are of the frame as loaded.
+    Adversarial {
+        /// The attack: `l2`, `chamfer`, `generation` or `removal`.
+        method: String,
+        /// The run directory of the detector the examples are learned against.
+        detector: std::path::PathBuf,
+        /// Where the examples are cached (one subfolder per method, budget and detector weights).
+        cache: std::path::PathBuf,
+        /// Replace each cached object with this probability instead of one object per scene.
+        #[serde(default, skip_serializing_if = "Option::is_none")]
+        fraction: Option<f64>,
+        /// Optimisation steps of each example (vfield-core's budget default when absent).
+        #[serde(default, skip_serializing_if = "Option::is_none")]
+        iterations: Option<usize>,
+    },
     /// Mirror the scene about the x axis (y -> -y) with probability 1/2.
     WorldFlip {
         /// Axes to flip about (`"x"`, `"y"`).

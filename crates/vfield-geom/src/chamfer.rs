@@ -65,9 +65,87 @@ pub fn chamfer_symmetric(x: &[[f32; 3]], y: &[[f32; 3]]) -> f64 {
     chamfer_one_way(x, y) + chamfer_one_way(y, x)
 }
 
+/// `C(X, Y)` against a fixed `Y` (the clean object of the Chamfer attack), with its gradient with respect to
+/// `X`: `Y`'s tree is built once and serves every step of an optimisation.
+#[derive(Debug)]
+pub struct ChamferTo {
+    y: Vec<[f32; 3]>,
+    tree: Option<ImmutableKdTree<f32, 3>>,
+}
+
+impl ChamferTo {
+    /// The target set `y`.
+    #[must_use]
+    pub fn new(y: &[[f32; 3]]) -> Self {
+        let tree = (y.len() > 64).then(|| ImmutableKdTree::<f32, 3>::new_from_slice(y).ok()).flatten();
+        Self { y: y.to_vec(), tree }
+    }
+
+    fn nearest(&self, p: &[f32; 3]) -> Option<&[f32; 3]> {
+        match &self.tree {
+            Some(t) => self.y.get(t.query(p).nearest_one::<SquaredEuclidean<f32>>().execute().item as usize),
+            None => self.y.iter().min_by(|a, b| dist(p, a).total_cmp(&dist(p, b))),
+        }
+    }
+
+    /// `C(x, Y)` (as [`chamfer_one_way`]) and `dC/dx_i = (x_i - y*(i)) / (|x_i - y*(i)| |X|)`, `y*(i)` the
+    /// nearest point of `Y` (the subgradient 0 where `x_i` coincides with it). `(0, [])` for an empty `x`;
+    /// an empty `Y` gives `INFINITY` and zero gradients.
+    #[must_use]
+    pub fn value_and_grad(&self, x: &[[f32; 3]]) -> (f64, Vec<[f64; 3]>) {
+        if x.is_empty() {
+            return (0.0, Vec::new());
+        }
+        if self.y.is_empty() {
+            return (f64::INFINITY, vec![[0.0; 3]; x.len()]);
+        }
+        let n = x.len() as f64;
+        let mut sum = 0.0;
+        let grad = x
+            .iter()
+            .map(|p| {
+                let Some(q) = self.nearest(p) else { return [0.0; 3] };
+                let d = dist(p, q);
+                sum += d;
+                if d == 0.0 {
+                    return [0.0; 3];
+                }
+                std::array::from_fn(|k| (f64::from(p[k]) - f64::from(q[k])) / (d * n))
+            })
+            .collect();
+        (sum / n, grad)
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn chamfer_gradient_matches_finite_differences() {
+        let mut rng = crate::rng::SplitMix64::new(4);
+        let mut pt = || -> [f32; 3] { std::array::from_fn(|_| rng.uniform(-1.0, 1.0) as f32) };
+        let y: Vec<[f32; 3]> = (0..200).map(|_| pt()).collect();
+        let x: Vec<[f32; 3]> = (0..30).map(|_| pt()).collect();
+        let target = ChamferTo::new(&y);
+        let (c, g) = target.value_and_grad(&x);
+        assert!((c - chamfer_one_way(&x, &y)).abs() < 1e-9);
+        for i in [0, 7, 29] {
+            for k in 0..3 {
+                let h = 1e-3f32;
+                let mut a = x.clone();
+                let mut b = x.clone();
+                a[i][k] += h;
+                b[i][k] -= h;
+                let fd = (chamfer_one_way(&a, &y) - chamfer_one_way(&b, &y)) / (2.0 * f64::from(h));
+                assert!((fd - g[i][k]).abs() < 2e-3, "point {i} axis {k}: {fd} vs {}", g[i][k]);
+            }
+        }
+        // Brute force (few points) and the tree agree.
+        let small = ChamferTo::new(&y[..10]);
+        assert!((small.value_and_grad(&x).0 - chamfer_one_way(&x, &y[..10])).abs() < 1e-9);
+        assert_eq!(ChamferTo::new(&[]).value_and_grad(&x).0, f64::INFINITY);
+    }
 
     #[test]
     fn small_known_values() {

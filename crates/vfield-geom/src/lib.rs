@@ -69,7 +69,7 @@ pub mod rotation;
 mod test_support;
 
 pub use box3::{Box3, wrap_angle};
-pub use chamfer::{chamfer_one_way, chamfer_symmetric};
+pub use chamfer::{ChamferTo, chamfer_one_way, chamfer_symmetric};
 pub use deformation::{DeformContext, DeformError, DeformReport, Deformation, FieldDeformation, SnResize};
 pub use field::{Aggregation, DeformPlan, FieldError, FieldIndex, FieldParams, Lattice, Variant, VectorField};
 pub use ground::{GroundPlane, ground_plane};

@@ -1,15 +1,22 @@
-//! `vfield attack`: deforms every object of a split's frames with the bank field of its group and writes the
-//! detector's predictions on the deformed frames (with a manifest of which object got which field), so that
-//! `vfield eval --pred CLEAN --asr-pred OUT` gives the ASR; the ASR against the clean predictions is printed too.
+//! `vfield attack`: attacks every object of a split's frames and writes the detector's predictions on the
+//! attacked frames (with a manifest of what was done to which object), so that `vfield eval --pred CLEAN
+//! --asr-pred OUT` gives the ASR; the ASR against the clean predictions is printed too, and `OUT/attack.json`
+//! holds it with the time per attacked object. `--method vfield` (the default) deforms with a bank's fields; the
+//! sample-specific baselines of Table 1 (`l2`, `chamfer`, `generation`, `removal`) are learned on the attacked
+//! split itself, as the paper did, and cached (`--cache`) so that a rerun reuses them.
 
 use std::path::PathBuf;
+use std::time::Instant;
 
 use anyhow::{Context, Result, bail};
 use vfield_bank::FieldBank;
+use vfield_core::adversarial::{CacheSpec, prepare, read_frames};
 use vfield_core::attack::{VariantChoice, asr_between, attack_with_bank};
+use vfield_core::baselines::{Budget, Method};
 use vfield_detect::run::evaluate::predict_frames;
 use vfield_detect::run::predict::write_predictions;
-use vfield_detect::run::train::load_run;
+use vfield_detect::run::train::{load_run, run_weights};
+use vfield_detect::{Frozen, LabelledFrame, Sample};
 
 /// Arguments of `vfield attack`.
 #[derive(Debug, clap::Args)]
@@ -17,19 +24,25 @@ pub struct Args {
     /// The detector's run directory.
     #[arg(long)]
     pub run: PathBuf,
-    /// The field bank.
+    /// The attack: `vfield` (a bank's fields), `l2`, `chamfer`, `generation`, `removal`.
+    #[arg(long, default_value = "vfield")]
+    pub method: String,
+    /// The field bank (`--method vfield`).
     #[arg(long)]
-    pub bank: PathBuf,
+    pub bank: Option<PathBuf>,
     /// Dataset directory.
     #[arg(long)]
     pub data: PathBuf,
     /// The split to attack (`ImageSets/<split>.txt`; empty: every frame).
     #[arg(long, default_value = "val")]
     pub split: String,
-    /// Output directory for the deformed frames' prediction files.
+    /// Attack only the first N frames of the split (0: all).
+    #[arg(long, default_value_t = 0)]
+    pub frames: usize,
+    /// Output directory for the attacked frames' prediction files.
     #[arg(long)]
     pub out: PathBuf,
-    /// Draw each object's variant from this seed.
+    /// `vfield`: draw each object's variant from this seed; baselines: the seed of the initial displacements.
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
     /// Use this variant for every object instead of drawing one.
@@ -38,60 +51,171 @@ pub struct Args {
     /// Attack with every variant in turn: `OUT/variant_NN/` each.
     #[arg(long)]
     pub all_variants: bool,
+    /// Baselines: the class attacked.
+    #[arg(long, default_value = "Car")]
+    pub class: String,
+    /// Baselines: optimisation steps per batch (the budget's default when absent).
+    #[arg(long)]
+    pub iterations: Option<usize>,
+    /// Baselines: where the adversarial examples are cached (default `OUT/examples`).
+    #[arg(long)]
+    pub cache: Option<PathBuf>,
     /// Backend: `flex` (CPU, default) or `wgpu`.
     #[arg(long, default_value = "flex")]
     pub device: String,
 }
 
 pub fn run(a: &Args) -> Result<()> {
-    let device = super::train::device(&a.device)?;
+    let base = super::train::device(&a.device)?;
+    let baseline = if a.method == "vfield" { None } else { Some(Method::from_name(&a.method)?) };
+    // The baselines take gradients through the detector.
+    let device = if baseline.is_some() { base.autodiff() } else { base };
     let (cfg, model) =
         load_run(&a.run, &device).with_context(|| format!("loading the detector {}", a.run.display()))?;
-    let bank = FieldBank::load(&a.bank)?;
     let classes = cfg.model.class_names();
-    let Some(class) = classes.iter().position(|c| c.eq_ignore_ascii_case(&bank.meta().class)) else {
-        bail!(
-            "the bank deforms `{}`, which the detector {} does not detect ({classes:?})",
-            bank.meta().class,
-            a.run.display()
-        );
-    };
     let spec = super::train::Frames {
         split: &a.split,
         fov_filter: cfg.data.fov_filter,
         classes: &classes,
-        limit: 0,
+        limit: a.frames,
         require_annotations: true,
     };
     let frames = super::train::load_split(&a.data, &spec)?.frames;
     let bs = cfg.train.batch_size;
     let clean = predict_frames(&model, &frames, bs)?;
-    let choices: Vec<(VariantChoice, PathBuf)> = if a.all_variants {
-        (0..bank.variants()).map(|v| (VariantChoice::Fixed(v), a.out.join(format!("variant_{v:02}")))).collect()
-    } else if let Some(v) = a.variant {
-        vec![(VariantChoice::Fixed(v), a.out.clone())]
-    } else {
-        vec![(VariantChoice::Seeded(a.seed), a.out.clone())]
-    };
     let origin = nalgebra::Point3::origin();
-    for (choice, out) in choices {
-        let (deformed, applied) = attack_with_bank(&bank, &frames, class, choice, &origin)?;
-        let dets = predict_frames(&model, &deformed, bs)?;
-        write_predictions(&out, &deformed, &dets, &classes)?;
-        let manifest: Vec<serde_json::Value> = frames
-            .iter()
-            .zip(&applied)
-            .map(|(f, ap)| {
-                serde_json::json!({
-                    "frame": f.sample.id,
-                    "objects": ap.iter().map(|(o, g, v)| serde_json::json!({"object": o, "group": g, "variant": v})).collect::<Vec<_>>(),
+    let Some(method) = baseline else {
+        let Some(bank_path) = &a.bank else { bail!("--method vfield needs --bank") };
+        let bank = FieldBank::load(bank_path)?;
+        let Some(class) = classes.iter().position(|c| c.eq_ignore_ascii_case(&bank.meta().class)) else {
+            bail!(
+                "the bank deforms `{}`, which the detector {} does not detect ({classes:?})",
+                bank.meta().class,
+                a.run.display()
+            );
+        };
+        let choices: Vec<(VariantChoice, PathBuf)> = if a.all_variants {
+            (0..bank.variants()).map(|v| (VariantChoice::Fixed(v), a.out.join(format!("variant_{v:02}")))).collect()
+        } else if let Some(v) = a.variant {
+            vec![(VariantChoice::Fixed(v), a.out.clone())]
+        } else {
+            vec![(VariantChoice::Seeded(a.seed), a.out.clone())]
+        };
+        for (choice, out) in choices {
+            let start = Instant::now();
+            let (deformed, applied) = attack_with_bank(&bank, &frames, class, choice, &origin)?;
+            let seconds = start.elapsed().as_secs_f64();
+            let dets = predict_frames(&model, &deformed, bs)?;
+            write_predictions(&out, &deformed, &dets, &classes)?;
+            let manifest: Vec<serde_json::Value> = frames
+                .iter()
+                .zip(&applied)
+                .map(|(f, ap)| {
+                    serde_json::json!({
+                        "frame": f.sample.id,
+                        "objects": ap.iter().map(|(o, g, v)| serde_json::json!({"object": o, "group": g, "variant": v})).collect::<Vec<_>>(),
+                    })
                 })
-            })
-            .collect();
-        let text = serde_json::to_string_pretty(&serde_json::json!({ "bank": a.bank, "frames": manifest }))?;
-        crashd_io::write_atomic(&out.join("manifest.json"), text.as_bytes())?;
-        let asr = asr_between(&model, &frames, &clean, &dets, &bank.meta().class)?;
-        println!("{}: {}", out.display(), asr.definition());
+                .collect();
+            let text = serde_json::to_string_pretty(&serde_json::json!({ "bank": bank_path, "frames": manifest }))?;
+            crashd_io::write_atomic(&out.join("manifest.json"), text.as_bytes())?;
+            let asr = asr_between(&model, &frames, &clean, &dets, &bank.meta().class)?;
+            let objects = applied.iter().map(Vec::len).sum();
+            summary(&out, "vfield", &serde_json::json!({ "bank": bank_path }), objects, seconds, &asr)?;
+        }
+        return Ok(());
+    };
+    if a.bank.is_some() {
+        bail!("--bank is for --method vfield; `{}` learns its examples on the split itself", a.method);
     }
+    let Some(class) = classes.iter().position(|c| c.eq_ignore_ascii_case(&a.class)) else {
+        bail!("the detector {} does not detect `{}` ({classes:?})", a.run.display(), a.class);
+    };
+    let (weights, _) = run_weights(&a.run)?;
+    let mut budget = Budget { seed: a.seed, batch_size: bs, ..Budget::default() };
+    if let Some(n) = a.iterations {
+        budget.iterations = n;
+    }
+    let cache_spec = CacheSpec {
+        method,
+        budget,
+        class: classes[class].clone(),
+        detector_sha256: vfield_core::learn::file_sha256(&weights)?,
+    };
+    let root = a.cache.clone().unwrap_or_else(|| a.out.join("examples"));
+    let detector = Frozen::new(model);
+    let samples: Vec<&Sample> = frames.iter().map(|f| &f.sample).collect();
+    let report = prepare(&detector, &samples, class, &cache_spec, &root, &mut |done, total| {
+        eprintln!("{}: {done} / {total} frames attacked", method.name());
+    })
+    .with_context(|| format!("attacking {} with {}", a.data.display(), method.name()))?;
+    eprintln!(
+        "{}: {} frames attacked now, {} reused from {}",
+        method.name(),
+        report.computed,
+        report.reused,
+        report.folder.display()
+    );
+    let examples = read_frames(&root, &cache_spec, &samples)?;
+    let attacked: Vec<LabelledFrame> = frames
+        .iter()
+        .zip(&examples)
+        .map(|(f, e)| {
+            let mut g = f.clone();
+            g.sample.points = e.apply_all(&f.sample.points);
+            g
+        })
+        .collect();
+    let dets = predict_frames(&detector, &attacked, bs)?;
+    write_predictions(&a.out, &attacked, &dets, &classes)?;
+    let manifest: Vec<serde_json::Value> = examples
+        .iter()
+        .map(|e| {
+            serde_json::json!({
+                "frame": e.id,
+                "loss_clean": e.batch_loss_clean,
+                "loss_attacked": e.batch_loss_attacked,
+                "steps": e.steps,
+                "objects": e.objects.iter().map(|o| serde_json::json!({
+                    "object": o.object, "points_before": o.indices.len(), "points_after": o.points.len(),
+                })).collect::<Vec<_>>(),
+            })
+        })
+        .collect();
+    let text = serde_json::to_string_pretty(&serde_json::json!({ "method": method.name(), "frames": manifest }))?;
+    crashd_io::write_atomic(&a.out.join("manifest.json"), text.as_bytes())?;
+    let asr = asr_between(&detector, &frames, &clean, &dets, &classes[class])?;
+    let objects = examples.iter().map(|e| e.objects.len()).sum();
+    // Time per object only when this run attacked them all (a reused cache took no time).
+    let seconds = if report.reused == 0 { report.seconds } else { f64::NAN };
+    summary(&a.out, method.name(), &serde_json::to_value(budget)?, objects, seconds, &asr)
+}
+
+/// Prints the ASR and writes `OUT/attack.json`.
+fn summary(
+    out: &std::path::Path,
+    method: &str,
+    budget: &serde_json::Value,
+    objects: usize,
+    seconds: f64,
+    asr: &vfield_core::attack::Asr,
+) -> Result<()> {
+    let per_object = seconds / objects.max(1) as f64;
+    println!("{}: {}", out.display(), asr.definition());
+    if seconds.is_finite() {
+        println!("{method}: {objects} objects attacked in {seconds:.3} s ({per_object:.6} s per object)");
+    }
+    let json = serde_json::json!({
+        "method": method,
+        "budget": budget,
+        "objects": objects,
+        "seconds": seconds.is_finite().then_some(seconds),
+        "seconds_per_object": seconds.is_finite().then_some(per_object),
+        "asr_percent": asr.asr_percent,
+        "found_clean": asr.found_clean,
+        "missed_after": asr.missed_after,
+        "asr": asr.definition(),
+    });
+    crashd_io::write_atomic(&out.join("attack.json"), serde_json::to_string_pretty(&json)?.as_bytes())?;
     Ok(())
 }

@@ -7,4 +7,5 @@ pub mod inspect;
 pub mod learn;
 pub mod predict;
 pub mod sim;
+pub mod stats;
 pub mod train;

@@ -230,8 +230,10 @@ pub fn run(a: &Args) -> Result<()> {
         cfg.train.batch_size,
         a.out.display()
     );
+    let externals = adversarial_steps(&cfg, &samples, &a.device)?;
     let opts = TrainOptions {
         device: device(&a.device)?.autodiff(),
+        externals,
         data_source: format!("{} (split `{}`)", a.data.display(), cfg.data.train_split),
         existing: if a.resume { ExistingRun::Resume } else { ExistingRun::Refuse },
         ..TrainOptions::flex()
@@ -251,4 +253,56 @@ pub fn run(a: &Args) -> Result<()> {
     }
     println!("weights, metrics and config in {}", a.out.display());
     Ok(())
+}
+
+/// The config's `adversarial` steps, each with its cache of adversarial examples of every training frame made
+/// complete first (against the detector the step names; what is cached already is reused).
+fn adversarial_steps(
+    cfg: &Config,
+    samples: &[vfield_detect::Sample],
+    device_name: &str,
+) -> Result<Vec<std::sync::Arc<dyn vfield_detect::augment::SceneAugment>>> {
+    use vfield_core::adversarial::{CacheSpec, CachedAdversarial, prepare};
+    use vfield_core::baselines::{Budget, Method};
+    let mut out: Vec<std::sync::Arc<dyn vfield_detect::augment::SceneAugment>> = Vec::new();
+    for step in &cfg.augment {
+        let vfield_detect::config::AugmentStep::Adversarial { method, detector, cache, fraction, iterations } = step
+        else {
+            continue;
+        };
+        let method = Method::from_name(method)?;
+        let dev = device(device_name)?.autodiff();
+        let (dcfg, model) = vfield_detect::run::train::load_run(detector, &dev)
+            .with_context(|| format!("loading the detector {} of the adversarial step", detector.display()))?;
+        let classes = dcfg.model.class_names();
+        let Some(class) = classes.iter().position(|c| c == "Car") else {
+            anyhow::bail!("the adversarial step's detector {} does not detect Car ({classes:?})", detector.display());
+        };
+        let (weights, _) = vfield_detect::run::train::run_weights(detector)?;
+        let mut budget = Budget { batch_size: dcfg.train.batch_size, ..Budget::default() };
+        if let Some(n) = iterations {
+            budget.iterations = *n;
+        }
+        let spec = CacheSpec {
+            method,
+            budget,
+            class: classes[class].clone(),
+            detector_sha256: vfield_core::learn::file_sha256(&weights)?,
+        };
+        let refs: Vec<&vfield_detect::Sample> = samples.iter().collect();
+        let frozen = vfield_detect::Frozen::new(model);
+        let report = prepare(&frozen, &refs, class, &spec, cache, &mut |done, total| {
+            eprintln!("adversarial:{}: {done} / {total} training frames attacked", method.name());
+        })
+        .with_context(|| format!("preparing the adversarial examples ({}) in {}", method.name(), cache.display()))?;
+        eprintln!(
+            "adversarial:{}: {} examples computed, {} reused, in {}",
+            method.name(),
+            report.computed,
+            report.reused,
+            report.folder.display()
+        );
+        out.push(std::sync::Arc::new(CachedAdversarial::open(cache, &spec, &refs, *fraction)?));
+    }
+    Ok(out)
 }

@@ -5,6 +5,7 @@
 mod external;
 mod gt_sampling;
 mod object;
+mod vfield;
 mod world;
 
 use std::sync::Arc;
@@ -18,6 +19,7 @@ use crate::model::voxel::PillarGrid;
 pub use external::SceneAugment;
 pub use gt_sampling::{DbObject, GtDatabase};
 pub use object::{ObjectChoice, ObjectDeformation};
+pub use vfield::{VfieldAugment, object_policy};
 pub use world::{flip, range_filter, rotate, scale};
 
 use gt_sampling::gt_sample;
@@ -40,6 +42,24 @@ pub enum AugmentError {
         /// The cause.
         source: vfield_geom::DeformError,
     },
+    /// The field bank of a `vfield` step: loading it, or applying it to a frame.
+    #[error("augmentation step `vfield`{}: {source}", frame.as_ref().map(|f| format!(" on frame {f}")).unwrap_or_default())]
+    Bank {
+        /// The frame, when applying.
+        frame: Option<String>,
+        /// The cause.
+        source: vfield_bank::BankError,
+    },
+    /// A step supplied from outside this crate failed (a cached adversarial example that does not fit its frame).
+    #[error("augmentation step `{step}` on frame {frame}: {message}")]
+    Failed {
+        /// Step name.
+        step: String,
+        /// Frame id.
+        frame: String,
+        /// What went wrong.
+        message: String,
+    },
 }
 
 /// A step ready to run.
@@ -47,6 +67,9 @@ pub enum AugmentError {
 enum Step {
     Builtin(AugmentStep),
     External(Arc<dyn SceneAugment>),
+    /// A step of the config built into a [`SceneAugment`] here (`vfield`, `sn`) or matched to a registered one
+    /// (`adversarial`): named by its config kind.
+    Object(Arc<dyn SceneAugment>),
 }
 
 /// The ordered augmentation pipeline.
@@ -94,6 +117,45 @@ impl Augmentor {
                     used[k] = true;
                     steps.push(Step::External(externals[k].clone()));
                 }
+                AugmentStep::Vfield { bank, fraction } => {
+                    steps.push(Step::Object(Arc::new(VfieldAugment::load(bank, class_names, *fraction)?)));
+                }
+                AugmentStep::Sn { class, delta } => {
+                    let Some(c) = class_names.iter().position(|n| n == class) else {
+                        return Err(AugmentError::Config(format!(
+                            "sn: class `{class}` is not a detected class ({class_names:?})"
+                        )));
+                    };
+                    if delta.iter().any(|d| !d.is_finite()) {
+                        return Err(AugmentError::Config(format!("sn: delta {delta:?} is not finite")));
+                    }
+                    steps.push(Step::Object(Arc::new(ObjectDeformation {
+                        name: "sn".into(),
+                        deformation: Box::new(vfield_geom::SnResize { delta: *delta }),
+                        choice: ObjectChoice::All,
+                        classes: vec![c],
+                        origin: nalgebra::Point3::origin(),
+                    })));
+                }
+                AugmentStep::Adversarial { method, .. } => {
+                    let name = format!("adversarial:{method}");
+                    let Some(k) = externals.iter().position(|e| e.name() == name) else {
+                        return Err(AugmentError::Config(format!(
+                            "the `adversarial` step (method `{method}`) needs its cache of adversarial examples, \
+                             prepared against the detector it names: `vfield train` prepares it (vfield-core's \
+                             `adversarial::prepare`), a Rust caller registers it as the external `{name}`"
+                        )));
+                    };
+                    if steps.iter().any(|s| matches!(s, Step::Builtin(AugmentStep::GtSampling { .. }))) || seen_global {
+                        return Err(AugmentError::Config(
+                            "the `adversarial` step must come before gt_sampling and the global transforms: its \
+                             examples are of the frame as loaded"
+                                .into(),
+                        ));
+                    }
+                    used[k] = true;
+                    steps.push(Step::Object(externals[k].clone()));
+                }
                 AugmentStep::GtSampling { groups, .. } => {
                     if db.is_none() {
                         return Err(AugmentError::Config("gt_sampling needs a GT database (none was built)".into()));
@@ -135,9 +197,13 @@ impl Augmentor {
             .iter()
             .map(|s| match s {
                 Step::External(e) => format!("external:{}", e.name()),
+                Step::Object(e) => e.name().to_string(),
                 Step::Builtin(b) => match b {
                     AugmentStep::GtSampling { .. } => "gt_sampling".into(),
                     AugmentStep::External { name } => format!("external:{name}"),
+                    AugmentStep::Vfield { .. } => "vfield".into(),
+                    AugmentStep::Sn { .. } => "sn".into(),
+                    AugmentStep::Adversarial { method, .. } => format!("adversarial:{method}"),
                     AugmentStep::WorldFlip { .. } => "world_flip".into(),
                     AugmentStep::WorldRotation { .. } => "world_rotation".into(),
                     AugmentStep::WorldScaling { .. } => "world_scaling".into(),
@@ -156,7 +222,7 @@ impl Augmentor {
         let mut rng = SplitMix64::new(seed);
         for s in &self.steps {
             match s {
-                Step::External(e) => e.apply(sample, &mut rng)?,
+                Step::External(e) | Step::Object(e) => e.apply(sample, &mut rng)?,
                 Step::Builtin(b) => self.builtin(b, sample, &mut rng),
             }
         }
@@ -170,7 +236,10 @@ impl Augmentor {
                     gt_sample(s, db, groups, &self.class_names, *align_to_ground, rng);
                 }
             }
-            AugmentStep::External { .. } => {}
+            AugmentStep::External { .. }
+            | AugmentStep::Vfield { .. }
+            | AugmentStep::Sn { .. }
+            | AugmentStep::Adversarial { .. } => {}
             AugmentStep::WorldFlip { axes } => {
                 for a in axes {
                     if rng.next_f64() < 0.5 {
