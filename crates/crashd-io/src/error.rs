@@ -123,6 +123,15 @@ pub enum IoError {
         /// Why.
         msg: String,
     },
+    /// A file read once for a whole dataset (a CrashD folder's info pickle, when the dataset was opened) failed,
+    /// and a frame needs it: the original error, shared by every frame of the folder.
+    #[error("unreadable {what}: {source}")]
+    Earlier {
+        /// What the file is.
+        what: &'static str,
+        /// The error reading it gave.
+        source: std::sync::Arc<IoError>,
+    },
 }
 
 impl IoError {
@@ -142,6 +151,7 @@ impl IoError {
             | Self::Structure { path, .. }
             | Self::SingularCalibration { path }
             | Self::Unwritable { path, .. } => path,
+            Self::Earlier { source, .. } => source.path(),
         }
     }
 

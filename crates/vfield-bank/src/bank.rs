@@ -106,8 +106,10 @@ impl FieldBank {
         if edges.len() < 2 || edges.windows(2).any(|w| w[0].partial_cmp(&w[1]) != Some(std::cmp::Ordering::Less)) {
             return Err(BankError::Metadata {
                 path: path.into(),
-                key: "bin_edges".into(),
-                message: format!("{} edges, expected G + 1 ascending ones", edges.len()),
+                source: Box::new(crate::MetaError::new(
+                    "bin_edges",
+                    crate::MetaProblem::BinEdges { edges: edges.len() },
+                )),
             });
         }
         Ok(Self { meta, index: Arc::new(index), fields })
@@ -258,7 +260,7 @@ impl FieldBank {
     pub fn from_bytes(bytes: &[u8], path: &Path) -> Result<Self, BankError> {
         let (strings, tensors) = from_bytes(bytes, path)?;
         let meta = BankMeta::from_strings(&strings)
-            .map_err(|crate::MetaError { key, message }| BankError::Metadata { path: path.into(), key, message })?;
+            .map_err(|source| BankError::Metadata { path: path.into(), source: Box::new(source) })?;
         let lattice = Lattice::new(&meta.params).map_err(|source| BankError::Field { path: path.into(), source })?;
         let r = lattice.len();
         let (g, n) = (meta.groups(), meta.variants);

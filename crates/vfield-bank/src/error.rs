@@ -15,22 +15,20 @@ pub enum BankError {
         source: std::io::Error,
     },
     /// Not a readable safetensors file (truncated, corrupt header, offsets that do not cover the data).
-    #[error("{path}: not a valid safetensors file: {message}")]
+    #[error("{path}: not a valid safetensors file: {source}")]
     Format {
         /// The file.
         path: PathBuf,
-        /// safetensors' own description.
-        message: String,
+        /// safetensors' own error.
+        source: safetensors::SafeTensorError,
     },
     /// A metadata entry is missing or malformed.
-    #[error("{path}: metadata `{key}`: {message}")]
+    #[error("{path}: {source}")]
     Metadata {
         /// The file.
         path: PathBuf,
-        /// The key.
-        key: String,
-        /// What is wrong.
-        message: String,
+        /// The key and what is wrong with it (boxed: it is large and rare).
+        source: Box<crate::MetaError>,
     },
     /// A tensor is missing or has another dtype or shape than the metadata implies.
     #[error("{path}: tensor `{tensor}`: {message}")]

@@ -64,7 +64,7 @@ fn json<T: serde::Serialize + ?Sized>(v: &T) -> String {
 /// [`BankError::Format`] for anything safetensors refuses (truncation, a corrupt header, bad offsets);
 /// [`BankError::Tensor`] for a tensor of another dtype.
 pub fn from_bytes(bytes: &[u8], path: &Path) -> Result<(HashMap<String, String>, Vec<Tensor32>), BankError> {
-    let fmt = |e: safetensors::SafeTensorError| BankError::Format { path: path.to_path_buf(), message: e.to_string() };
+    let fmt = |source: safetensors::SafeTensorError| BankError::Format { path: path.to_path_buf(), source };
     let (_, header) = safetensors::SafeTensors::read_metadata(bytes).map_err(fmt)?;
     let metadata = header.metadata().clone().unwrap_or_default();
     let st = safetensors::SafeTensors::deserialize(bytes).map_err(fmt)?;

@@ -43,5 +43,5 @@ pub mod shard;
 
 pub use bank::{Applied, FieldBank, ObjectPolicy, ScenePolicy};
 pub use error::BankError;
-pub use meta::{BankMeta, DetectorInfo, FORMAT_VERSION, MetaError, VariantStats};
+pub use meta::{BankMeta, DetectorInfo, FORMAT_VERSION, MetaError, MetaProblem, VariantStats};
 pub use shard::{BadShard, Shard, ShardSpec, merge};

@@ -143,47 +143,42 @@ impl BankMeta {
     /// # Errors
     /// [`MetaError`] naming the first missing or malformed key and what is wrong with it.
     pub fn from_strings(m: &std::collections::HashMap<String, String>) -> Result<Self, MetaError> {
-        let get = |k: &str| m.get(k).ok_or_else(|| MetaError::new(k, "missing".to_string()));
+        use MetaProblem as P;
+        let get = |k: &str| m.get(k).ok_or_else(|| MetaError::new(k, P::Missing));
         let parse = |k: &str| -> Result<f64, MetaError> {
             let v = get(k)?;
-            v.parse::<f64>().map_err(|e| MetaError::new(k, format!("`{v}` is not a number: {e}")))
+            v.parse::<f64>().map_err(|source| MetaError::new(k, P::NotANumber { value: v.clone(), source }))
         };
         let parse_usize = |k: &str| -> Result<usize, MetaError> {
             let v = get(k)?;
-            v.parse::<usize>().map_err(|e| MetaError::new(k, format!("`{v}` is not a count: {e}")))
+            v.parse::<usize>().map_err(|source| MetaError::new(k, P::NotACount { value: v.clone(), source }))
         };
         let parse_bool = |k: &str| -> Result<bool, MetaError> {
             let v = get(k)?;
-            v.parse::<bool>().map_err(|e| MetaError::new(k, format!("`{v}` is not true/false: {e}")))
+            v.parse::<bool>().map_err(|source| MetaError::new(k, P::NotABool { value: v.clone(), source }))
         };
         // Lists of numbers are parsed number by number with Rust's correctly rounded parser (serde_json's default
         // float parser may be off by an ulp, and a bank must read back bit for bit).
         let parse_list = |k: &str| -> Result<Vec<Option<f64>>, MetaError> {
             let v = get(k)?;
-            number_list(v).map_err(|m| MetaError::new(k, m))
+            number_list(v).map_err(|p| MetaError::new(k, p))
         };
         let floats = |k: &str| -> Result<Vec<f64>, MetaError> {
-            parse_list(k)?
-                .into_iter()
-                .map(|x| x.ok_or_else(|| MetaError::new(k, "null in a list of numbers")))
-                .collect()
+            parse_list(k)?.into_iter().map(|x| x.ok_or_else(|| MetaError::new(k, P::NullInList))).collect()
         };
         if get("format")? != "vfield-bank" {
-            return Err(MetaError::new("format", format!("`{}` is not a vfield bank", get("format")?)));
+            return Err(MetaError::new("format", P::NotABank { format: get("format")?.clone() }));
         }
         let version = parse_usize("format_version")?;
         if version != FORMAT_VERSION as usize {
-            return Err(MetaError::new(
-                "format_version",
-                format!("version {version}; this build reads version {FORMAT_VERSION}"),
-            ));
+            return Err(MetaError::new("format_version", P::Version { version }));
         }
         let agg = get("aggregation")?;
         let aggregation = Aggregation::from_name(agg)
-            .ok_or_else(|| MetaError::new("aggregation", format!("unknown mode `{agg}`")))?;
+            .ok_or_else(|| MetaError::new("aggregation", P::UnknownAggregation { name: agg.clone() }))?;
         let default_box: [f64; 3] = floats("default_box")?
             .try_into()
-            .map_err(|v: Vec<f64>| MetaError::new("default_box", format!("{} numbers, expected [l, w, h]", v.len())))?;
+            .map_err(|v: Vec<f64>| MetaError::new("default_box", P::BoxLength { numbers: v.len() }))?;
         let params = FieldParams {
             t: parse("t")?,
             default_box,
@@ -196,20 +191,24 @@ impl BankMeta {
         };
         let by_name = get("grouping")?;
         let by = Self::group_by_from_name(by_name)
-            .ok_or_else(|| MetaError::new("grouping", format!("unknown grouping `{by_name}`")))?;
+            .ok_or_else(|| MetaError::new("grouping", P::UnknownGrouping { name: by_name.clone() }))?;
         let edges = floats("bin_edges")?;
         let seeds = get("seeds").and_then(|v| {
             let t = v.trim().trim_start_matches('[').trim_end_matches(']');
             t.split(',')
                 .filter(|x| !x.trim().is_empty())
-                .map(|x| x.trim().parse::<u64>().map_err(|e| MetaError::new("seeds", format!("`{x}`: {e}"))))
+                .map(|x| {
+                    x.trim()
+                        .parse::<u64>()
+                        .map_err(|source| MetaError::new("seeds", P::BadSeed { value: x.into(), source }))
+                })
                 .collect::<Result<Vec<u64>, _>>()
         })?;
         let epochs = floats("epochs")?;
         let l_adv = floats("final_l_adv")?;
         let asr = parse_list("final_asr")?;
         if [epochs.len(), l_adv.len(), asr.len()].iter().any(|&n| n != seeds.len()) {
-            return Err(MetaError::new("seeds", "seeds, epochs, final_l_adv and final_asr differ in length"));
+            return Err(MetaError::new("seeds", P::StatsLength));
         }
         let stats = (0..seeds.len())
             .map(|i| VariantStats {
@@ -237,30 +236,139 @@ impl BankMeta {
     }
 }
 
-/// A missing or malformed metadata entry (the reader of a file turns it into [`crate::BankError::Metadata`],
+/// A missing or malformed metadata entry (the reader of a file wraps it in [`crate::BankError::Metadata`],
 /// which adds the file).
-#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
-#[error("metadata `{key}`: {message}")]
+#[derive(Debug, thiserror::Error)]
+#[error("metadata `{key}`: {problem}")]
 pub struct MetaError {
     /// The key.
     pub key: String,
     /// What is wrong with it.
-    pub message: String,
+    pub problem: MetaProblem,
 }
 
 impl MetaError {
-    fn new(key: &str, message: impl Into<String>) -> Self {
-        Self { key: key.to_string(), message: message.into() }
+    /// The error of `key`.
+    #[must_use]
+    pub fn new(key: &str, problem: MetaProblem) -> Self {
+        Self { key: key.to_string(), problem }
     }
 }
 
+/// What is wrong with a metadata entry.
+#[derive(Debug, thiserror::Error)]
+pub enum MetaProblem {
+    /// The key is absent.
+    #[error("missing")]
+    Missing,
+    /// A shard file's `shard` key is absent.
+    #[error("missing: not a shard file")]
+    NotAShard,
+    /// Not a float.
+    #[error("`{value}` is not a number: {source}")]
+    NotANumber {
+        /// The text.
+        value: String,
+        /// The parser's error.
+        source: std::num::ParseFloatError,
+    },
+    /// Not a count.
+    #[error("`{value}` is not a count: {source}")]
+    NotACount {
+        /// The text.
+        value: String,
+        /// The parser's error.
+        source: std::num::ParseIntError,
+    },
+    /// Not `true` / `false`.
+    #[error("`{value}` is not true/false: {source}")]
+    NotABool {
+        /// The text.
+        value: String,
+        /// The parser's error.
+        source: std::str::ParseBoolError,
+    },
+    /// Not `[...]`.
+    #[error("`{text}` is not a list of numbers")]
+    NotAList {
+        /// The text.
+        text: String,
+    },
+    /// An item of a list is not a number.
+    #[error("`{value}` in `{text}`: {source}")]
+    BadListItem {
+        /// The item.
+        value: String,
+        /// The whole list.
+        text: String,
+        /// The parser's error.
+        source: std::num::ParseFloatError,
+    },
+    /// A `null` where every item must be a number.
+    #[error("null in a list of numbers")]
+    NullInList,
+    /// The `format` key names something else.
+    #[error("`{format}` is not a vfield bank")]
+    NotABank {
+        /// What it names.
+        format: String,
+    },
+    /// Another format version.
+    #[error("version {version}; this build reads version {FORMAT_VERSION}")]
+    Version {
+        /// The file's.
+        version: usize,
+    },
+    /// An aggregation mode this build does not know.
+    #[error("unknown mode `{name}`")]
+    UnknownAggregation {
+        /// The name.
+        name: String,
+    },
+    /// `default_box` is not three numbers.
+    #[error("{numbers} numbers, expected [l, w, h]")]
+    BoxLength {
+        /// How many there are.
+        numbers: usize,
+    },
+    /// A grouping this build does not know.
+    #[error("unknown grouping `{name}`")]
+    UnknownGrouping {
+        /// The name.
+        name: String,
+    },
+    /// A seed that is not a u64.
+    #[error("`{value}`: {source}")]
+    BadSeed {
+        /// The text.
+        value: String,
+        /// The parser's error.
+        source: std::num::ParseIntError,
+    },
+    /// The per-variant lists differ in length.
+    #[error("seeds, epochs, final_l_adv and final_asr differ in length")]
+    StatsLength,
+    /// The bin edges are not G + 1 ascending numbers.
+    #[error("{edges} edges, expected G + 1 ascending ones")]
+    BinEdges {
+        /// How many there are.
+        edges: usize,
+    },
+    /// A shard's `shard` key is not `i/K`.
+    #[error(transparent)]
+    Shard(#[from] crate::shard::BadShard),
+    /// A shard's `shard_variants` key is not a JSON list of counts.
+    #[error(transparent)]
+    Json(#[from] serde_json::Error),
+}
+
 /// A JSON list of numbers (or `null`s), parsed with Rust's correctly rounded float parser.
-fn number_list(text: &str) -> Result<Vec<Option<f64>>, String> {
+fn number_list(text: &str) -> Result<Vec<Option<f64>>, MetaProblem> {
     let t = text.trim();
     let inner = t
         .strip_prefix('[')
         .and_then(|r| r.strip_suffix(']'))
-        .ok_or_else(|| format!("`{t}` is not a list of numbers"))?;
+        .ok_or_else(|| MetaProblem::NotAList { text: t.to_string() })?;
     if inner.trim().is_empty() {
         return Ok(Vec::new());
     }
@@ -268,7 +376,11 @@ fn number_list(text: &str) -> Result<Vec<Option<f64>>, String> {
         .split(',')
         .map(|x| match x.trim() {
             "null" => Ok(None),
-            v => v.parse::<f64>().map(Some).map_err(|e| format!("`{v}` in `{t}`: {e}")),
+            v => v.parse::<f64>().map(Some).map_err(|source| MetaProblem::BadListItem {
+                value: v.to_string(),
+                text: t.to_string(),
+                source,
+            }),
         })
         .collect()
 }

@@ -9,7 +9,7 @@ use vfield_geom::VectorField;
 use crate::bank::FieldBank;
 use crate::error::BankError;
 use crate::format::{Tensor32, from_bytes, read_file, to_bytes, write_atomic};
-use crate::meta::{BankMeta, VariantStats};
+use crate::meta::{BankMeta, MetaError, MetaProblem, VariantStats};
 
 /// A shard that is not `i/K` with `0 <= i < K`.
 #[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
@@ -108,14 +108,15 @@ impl Shard {
     pub fn load(path: &Path) -> Result<Self, BankError> {
         let bytes = read_file(path)?;
         let (mut strings, tensors) = from_bytes(&bytes, path)?;
-        let meta_err = |key: &str, message: String| BankError::Metadata { path: path.into(), key: key.into(), message };
-        let spec_text = strings.remove("shard").ok_or_else(|| meta_err("shard", "missing: not a shard file".into()))?;
-        let spec = ShardSpec::parse(&spec_text).map_err(|e| meta_err("shard", e.to_string()))?;
+        let meta_err = |source: MetaError| BankError::Metadata { path: path.into(), source: Box::new(source) };
+        let problem = |key: &str, p: MetaProblem| meta_err(MetaError::new(key, p));
+        let spec_text = strings.remove("shard").ok_or_else(|| problem("shard", MetaProblem::NotAShard))?;
+        let spec = ShardSpec::parse(&spec_text).map_err(|e| problem("shard", e.into()))?;
         let variants: Vec<usize> = strings
             .remove("shard_variants")
-            .ok_or_else(|| meta_err("shard_variants", "missing".into()))
-            .and_then(|t| serde_json::from_str(&t).map_err(|e| meta_err("shard_variants", e.to_string())))?;
-        let meta = BankMeta::from_strings(&strings).map_err(|e| meta_err(&e.key, e.message))?;
+            .ok_or_else(|| problem("shard_variants", MetaProblem::Missing))
+            .and_then(|t| serde_json::from_str(&t).map_err(|e| problem("shard_variants", e.into())))?;
+        let meta = BankMeta::from_strings(&strings).map_err(meta_err)?;
         let g = meta.groups();
         let t = tensors.iter().find(|t| t.name == "fields").ok_or_else(|| BankError::Tensor {
             path: path.into(),

@@ -3,6 +3,7 @@
 
 use std::collections::{HashMap, HashSet};
 use std::path::{Path, PathBuf};
+use std::sync::Arc;
 
 use vfield_geom::{Box3, wrap_angle};
 
@@ -58,8 +59,9 @@ pub struct ClassFolder {
     pub dir: PathBuf,
     /// Its category.
     pub category: CrashdCategory,
-    /// Records of its info pickle, by frame id (canonical: leading zeros stripped); the error when it failed.
-    records: Result<HashMap<String, Vec<CrashdRecord>>, String>,
+    /// Records of its info pickle, by frame id (canonical: leading zeros stripped); the error when it failed
+    /// (the folder's frames return it).
+    records: Result<HashMap<String, Vec<CrashdRecord>>, Arc<IoError>>,
 }
 
 fn canon(id: &str) -> String {
@@ -207,11 +209,9 @@ impl CrashdDir {
                         Ok(m)
                     }
                     Err(e) => {
-                        let full = e.to_string();
-                        let prefix = format!("{}: ", e.path().display());
-                        let msg = full.strip_prefix(&prefix).unwrap_or(&full).to_string();
-                        problems.push(e);
-                        Err(msg)
+                        let e = Arc::new(e);
+                        problems.push(IoError::Earlier { what: "info pickle", source: e.clone() });
+                        Err(e)
                     }
                 }
             } else {
@@ -318,9 +318,7 @@ impl CrashdDir {
         let corners = if npy.is_file() { Some(crate::npy::read_corners_npy(&npy)?) } else { None };
         let records: Vec<CrashdRecord> = match &folder.records {
             Ok(m) => m.get(&canon(stem)).cloned().unwrap_or_default(),
-            Err(msg) => {
-                return Err(IoError::structure(&folder.dir.join(INFOS_FILE), format!("unreadable info pickle: {msg}")));
-            }
+            Err(e) => return Err(IoError::Earlier { what: "info pickle", source: e.clone() }),
         };
         let pkl_path = folder.dir.join(INFOS_FILE);
         let has_pkl = pkl_path.is_file();
