@@ -42,6 +42,21 @@ pub struct ScenePolicy {
     pub origin: Point3<f64>,
 }
 
+impl ObjectPolicy {
+    /// The objects this policy picks among `candidates`, drawing from `rng`: `One` draws one index uniformly,
+    /// `Fraction(f)` one `next_f64` per candidate in order, `All` nothing. Every scene-level deformation (the
+    /// bank's, the pipeline's SN step, the cached adversarial examples) chooses through this one function.
+    #[must_use]
+    pub fn choose(&self, candidates: Vec<usize>, rng: &mut SplitMix64) -> Vec<usize> {
+        match *self {
+            Self::One if candidates.is_empty() => Vec::new(),
+            Self::One => vec![candidates[rng.below(candidates.len())]],
+            Self::Fraction(f) => candidates.into_iter().filter(|_| rng.next_f64() < f).collect(),
+            Self::All => candidates,
+        }
+    }
+}
+
 impl Default for ScenePolicy {
     fn default() -> Self {
         Self { objects: ObjectPolicy::One, origin: Point3::origin() }
@@ -208,12 +223,7 @@ impl FieldBank {
         let candidates: Vec<usize> = (0..boxes.len())
             .filter(|&i| eligible.get(i).copied().unwrap_or(false) && inside[i].len() >= self.meta.min_points.max(1))
             .collect();
-        let chosen: Vec<usize> = match policy.objects {
-            ObjectPolicy::One if candidates.is_empty() => Vec::new(),
-            ObjectPolicy::One => vec![candidates[rng.below(candidates.len())]],
-            ObjectPolicy::Fraction(f) => candidates.into_iter().filter(|_| rng.next_f64() < f).collect(),
-            ObjectPolicy::All => candidates,
-        };
+        let chosen = policy.objects.choose(candidates, rng);
         let mut out = Vec::with_capacity(chosen.len());
         for i in chosen {
             let b = boxes[i];

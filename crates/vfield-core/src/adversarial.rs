@@ -34,9 +34,10 @@ impl CacheSpec {
     /// 16 hex digits of the sha256 of the spec's JSON.
     #[must_use]
     pub fn key(&self) -> String {
-        use sha2::Digest;
         let json = serde_json::to_string(self).unwrap_or_default();
-        sha2::Sha256::digest(json.as_bytes()).iter().take(8).map(|b| format!("{b:02x}")).collect()
+        let mut hex = crate::learn::sha256_hex(json.as_bytes());
+        hex.truncate(16);
+        hex
     }
 
     /// The folder of this spec's examples under `root`.
@@ -72,8 +73,32 @@ fn file_name(id: &str) -> String {
     format!("{safe}.bin")
 }
 
-fn cache_err(path: &Path, message: impl std::fmt::Display) -> BaselineError {
-    BaselineError::Cache { path: path.to_path_buf(), message: message.to_string() }
+/// What can go wrong with a cache of adversarial examples (the file or folder is named by
+/// [`BaselineError::Cache`]).
+#[derive(Debug, thiserror::Error)]
+pub enum CacheError {
+    /// The folder could not be made.
+    #[error(transparent)]
+    Os(#[from] std::io::Error),
+    /// A file could not be written.
+    #[error(transparent)]
+    Write(#[from] crashd_io::IoError),
+    /// An example could not be encoded.
+    #[error("encoding an example: {0}")]
+    Encode(#[from] bincode::Error),
+    /// The spec could not be written as JSON.
+    #[error("the cache's spec: {0}")]
+    Spec(#[from] serde_json::Error),
+    /// A frame has no example that fits it.
+    #[error("no adversarial example of frame {frame} fits it: prepare the cache first")]
+    Missing {
+        /// The frame id.
+        frame: String,
+    },
+}
+
+fn cache_err(path: &Path, source: impl Into<CacheError>) -> BaselineError {
+    BaselineError::Cache { path: path.to_path_buf(), source: source.into() }
 }
 
 /// Reads the cached entry of `sample` when it is there and still fits the frame.
@@ -99,9 +124,36 @@ pub struct PrepareReport {
     pub seconds: f64,
 }
 
+/// The examples of a set of frames, each read or computed once: what [`prepare`] returns and
+/// [`CachedAdversarial::open`] loads.
+#[derive(Debug)]
+pub struct Examples {
+    method: Method,
+    entries: HashMap<String, Entry>,
+}
+
+impl Examples {
+    /// The example of a frame.
+    #[must_use]
+    pub fn frame(&self, id: &str) -> Option<&AttackedFrame> {
+        self.entries.get(id).map(|e| &e.frame)
+    }
+
+    /// The pipeline step that swaps these examples in: one object per scene, or each with `fraction`.
+    ///
+    /// # Errors
+    /// [`BaselineError::Augment`] for a fraction outside `[0, 1]`.
+    pub fn into_step(self, fraction: Option<f64>) -> Result<CachedAdversarial, BaselineError> {
+        let name = format!("adversarial:{}", self.method.name());
+        let policy = object_policy(&name, fraction)?;
+        Ok(CachedAdversarial { name, examples: self, policy })
+    }
+}
+
 /// Makes sure every one of `samples` has its adversarial example in the cache under `root`: reuses what fits,
 /// attacks the rest (`spec.budget.batch_size` frames at a time, each batch written before the next starts, so a
-/// killed run loses one batch at most). `on_batch(done, pending)` after each batch.
+/// killed run loses one batch at most). `on_batch(done, pending)` after each batch. Returns what it did and
+/// every frame's example, so that nothing is read twice.
 ///
 /// # Errors
 /// [`BaselineError`]: the detector, a budget that cannot work, or a cache file that cannot be written.
@@ -112,14 +164,23 @@ pub fn prepare<D: Detector>(
     spec: &CacheSpec,
     root: &Path,
     on_batch: &mut dyn FnMut(usize, usize),
-) -> Result<PrepareReport, BaselineError> {
+) -> Result<(PrepareReport, Examples), BaselineError> {
     let folder = spec.folder(root);
     std::fs::create_dir_all(&folder).map_err(|e| cache_err(&folder, e))?;
     let spec_path = folder.join("spec.json");
     let json = serde_json::to_string_pretty(spec).map_err(|e| cache_err(&spec_path, e))?;
     crashd_io::write_atomic(&spec_path, json.as_bytes()).map_err(|e| cache_err(&spec_path, e))?;
-    let pending: Vec<&Sample> = samples.iter().copied().filter(|s| read_entry(&folder, s).is_none()).collect();
-    let reused = samples.len() - pending.len();
+    let mut entries = HashMap::with_capacity(samples.len());
+    let mut pending: Vec<&Sample> = Vec::new();
+    for s in samples {
+        match read_entry(&folder, s) {
+            Some(e) => {
+                entries.insert(s.id.clone(), e);
+            }
+            None => pending.push(s),
+        }
+    }
+    let reused = entries.len();
     let start = Instant::now();
     let mut objects = 0;
     let mut done = 0;
@@ -131,11 +192,33 @@ pub fn prepare<D: Detector>(
             let entry = Entry { n_points: s.points.len(), checksum: checksum(&s.points), frame: f };
             let bytes = bincode::serialize(&entry).map_err(|e| cache_err(&path, e))?;
             crashd_io::write_atomic(&path, &bytes).map_err(|e| cache_err(&path, e))?;
+            entries.insert(s.id.clone(), entry);
         }
         done += chunk.len();
         on_batch(done, pending.len());
     }
-    Ok(PrepareReport { folder, computed: pending.len(), reused, objects, seconds: start.elapsed().as_secs_f64() })
+    let report =
+        PrepareReport { folder, computed: pending.len(), reused, objects, seconds: start.elapsed().as_secs_f64() };
+    Ok((report, Examples { method: spec.method, entries }))
+}
+
+/// Why [`CachedAdversarial`] cannot swap a frame's objects.
+#[derive(Debug, thiserror::Error)]
+pub enum StepError {
+    /// The cache has no example of the frame.
+    #[error("the frame has no cached adversarial example")]
+    NotCached,
+    /// The frame is not the one its example was computed on.
+    #[error(
+        "the frame is not the one its example was computed on ({points} points, the example's frame {expected}): \
+         the step must come first in the pipeline"
+    )]
+    Altered {
+        /// The frame's points now.
+        points: usize,
+        /// The example's frame's.
+        expected: usize,
+    },
 }
 
 /// The cached adversarial examples of a training set as a pipeline step (`adversarial:<method>`): it swaps one
@@ -143,15 +226,17 @@ pub fn prepare<D: Detector>(
 #[derive(Debug)]
 pub struct CachedAdversarial {
     name: String,
-    entries: HashMap<String, Entry>,
+    examples: Examples,
     policy: ObjectPolicy,
 }
 
 impl CachedAdversarial {
-    /// Loads the examples of every one of `samples` from the cache under `root` ([`prepare`] must have run).
+    /// Loads the examples of every one of `samples` from the cache under `root` ([`prepare`] must have run), as
+    /// the step.
     ///
     /// # Errors
-    /// [`BaselineError::Cache`] for a frame without a fitting example, or a fraction outside `[0, 1]`.
+    /// [`BaselineError::Cache`] for a frame without a fitting example, [`BaselineError::Augment`] for a fraction
+    /// outside `[0, 1]`.
     pub fn open(
         root: &Path,
         spec: &CacheSpec,
@@ -159,25 +244,20 @@ impl CachedAdversarial {
         fraction: Option<f64>,
     ) -> Result<Self, BaselineError> {
         let folder = spec.folder(root);
-        let name = format!("adversarial:{}", spec.method.name());
-        let policy = object_policy(&name, fraction).map_err(|e| cache_err(&folder, e))?;
         let mut entries = HashMap::with_capacity(samples.len());
         for s in samples {
             let Some(e) = read_entry(&folder, s) else {
-                return Err(cache_err(
-                    &folder.join(file_name(&s.id)),
-                    format!("no adversarial example of frame {} fits it: prepare the cache first", s.id),
-                ));
+                return Err(cache_err(&folder.join(file_name(&s.id)), CacheError::Missing { frame: s.id.clone() }));
             };
             entries.insert(s.id.clone(), e);
         }
-        Ok(Self { name, entries, policy })
+        Examples { method: spec.method, entries }.into_step(fraction)
     }
 
     /// The example of a frame.
     #[must_use]
     pub fn frame(&self, id: &str) -> Option<&AttackedFrame> {
-        self.entries.get(id).map(|e| &e.frame)
+        self.examples.frame(id)
     }
 }
 
@@ -188,37 +268,19 @@ impl SceneAugment for CachedAdversarial {
 
     fn apply(&self, sample: &mut Sample, rng: &mut SplitMix64) -> Result<(), AugmentError> {
         let fail =
-            |message: String| AugmentError::Failed { step: self.name.clone(), frame: sample.id.clone(), message };
-        let Some(e) = self.entries.get(&sample.id) else {
-            return Err(fail("the frame has no cached adversarial example".into()));
+            |e: StepError| AugmentError::Failed { step: self.name.clone(), frame: sample.id.clone(), source: e.into() };
+        let Some(e) = self.examples.entries.get(&sample.id) else {
+            return Err(fail(StepError::NotCached));
         };
         if e.n_points != sample.points.len() || e.checksum != checksum(&sample.points) {
-            return Err(fail(format!(
-                "the frame is not the one its example was computed on ({} points, the example's frame {}): the \
-                 step must come first in the pipeline",
-                sample.points.len(),
-                e.n_points
-            )));
+            return Err(fail(StepError::Altered { points: sample.points.len(), expected: e.n_points }));
         }
         let objects = &e.frame.objects;
-        let chosen: Vec<&AttackedObject> = match self.policy {
-            ObjectPolicy::One if objects.is_empty() => Vec::new(),
-            ObjectPolicy::One => vec![&objects[rng.below(objects.len())]],
-            ObjectPolicy::Fraction(f) => objects.iter().filter(|_| rng.next_f64() < f).collect(),
-            ObjectPolicy::All => objects.iter().collect(),
-        };
+        let chosen: Vec<&AttackedObject> =
+            self.policy.choose((0..objects.len()).collect(), rng).into_iter().map(|i| &objects[i]).collect();
         if !chosen.is_empty() {
             sample.points = replace_objects(&sample.points, &chosen);
         }
         Ok(())
     }
-}
-
-/// Frames attacked at `root` by `spec`, read back (for `vfield attack`, which reuses a cache the same way).
-///
-/// # Errors
-/// [`BaselineError::Cache`] for a frame without a fitting example.
-pub fn read_frames(root: &Path, spec: &CacheSpec, samples: &[&Sample]) -> Result<Vec<AttackedFrame>, BaselineError> {
-    let c = CachedAdversarial::open(root, spec, samples, None)?;
-    Ok(samples.iter().filter_map(|s| c.frame(&s.id).cloned()).collect())
 }

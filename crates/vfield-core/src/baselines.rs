@@ -127,17 +127,20 @@ pub enum BaselineError {
         /// The name given.
         name: String,
     },
-    /// A budget that cannot work.
+    /// A budget that cannot work (which bound it breaks).
     #[error("attack budget: {0}")]
-    Budget(String),
-    /// The cache.
-    #[error("{path}: {message}")]
+    Budget(&'static str),
+    /// A cache file or folder of adversarial examples.
+    #[error("{path}: {source}")]
     Cache {
         /// The file or folder.
         path: std::path::PathBuf,
-        /// What is wrong.
-        message: String,
+        /// What went wrong there.
+        source: crate::adversarial::CacheError,
     },
+    /// The step's configuration (a fraction outside `[0, 1]`).
+    #[error(transparent)]
+    Augment(#[from] vfield_detect::augment::AugmentError),
 }
 
 /// One attacked object: the indices of its points in the clean frame and the points that replace them (as many
@@ -210,11 +213,20 @@ pub fn replace_objects(points: &[[f32; 4]], objects: &[&AttackedObject]) -> Vec<
 /// the Chamfer attack, the clean object to stay close to.
 struct Group {
     frame: usize,
+    /// The object's index among the frame's boxes.
+    object: usize,
     box3: Box3,
     indices: Vec<u32>,
     chamfer: Option<ChamferTo>,
     /// Keep the moved points inside the box (generation).
     clip: bool,
+}
+
+impl Group {
+    /// The group's object with `points` in place of its own.
+    fn attacked(&self, points: Vec<[f32; 4]>) -> AttackedObject {
+        AttackedObject { object: self.object, indices: self.indices.clone(), points }
+    }
 }
 
 enum Bound {
@@ -317,16 +329,21 @@ fn optimise<D: Detector>(
     Ok((out, steps))
 }
 
-/// The points `indices` of `frame` moved by `m`.
-fn moved(frame: &[[f32; 4]], indices: &[u32], m: &[[f32; 3]]) -> Vec<[f32; 3]> {
+/// The points `indices` of `frame` moved by `m` (intensity kept).
+fn shifted(frame: &[[f32; 4]], indices: &[u32], m: &[[f32; 3]]) -> Vec<[f32; 4]> {
     indices
         .iter()
         .zip(m)
         .map(|(&i, d)| {
             let p = frame[i as usize];
-            [p[0] + d[0], p[1] + d[1], p[2] + d[2]]
+            [p[0] + d[0], p[1] + d[1], p[2] + d[2], p[3]]
         })
         .collect()
+}
+
+/// Their coordinates alone (what the Chamfer distance compares).
+fn moved(frame: &[[f32; 4]], indices: &[u32], m: &[[f32; 3]]) -> Vec<[f32; 3]> {
+    shifted(frame, indices, m).iter().map(xyz).collect()
 }
 
 /// The bound after a step (and the box for generation's added points).
@@ -429,7 +446,7 @@ pub fn attack_samples<D: Detector>(
 }
 
 fn check(b: &Budget) -> Result<(), BaselineError> {
-    let bad = |m: &str| Err(BaselineError::Budget(m.to_string()));
+    let bad = |m: &'static str| Err(BaselineError::Budget(m));
     if b.batch_size == 0 {
         return bad("batch_size must be positive");
     }
@@ -469,6 +486,7 @@ fn attack_batch<D: Detector>(
             let frame = &frames[f];
             e.iter().map(move |(i, idx)| Group {
                 frame: f,
+                object: *i,
                 box3: batch[f].boxes[*i],
                 indices: idx.clone(),
                 chamfer: chamfer
@@ -490,16 +508,7 @@ fn attack_batch<D: Detector>(
     match method {
         Method::L2 | Method::Chamfer => {
             for (g, d) in groups.iter().zip(&m) {
-                let pts = g
-                    .indices
-                    .iter()
-                    .zip(d)
-                    .map(|(&i, d)| {
-                        let p = frames[g.frame][i as usize];
-                        [p[0] + d[0], p[1] + d[1], p[2] + d[2], p[3]]
-                    })
-                    .collect();
-                objects[g.frame].push(object_of(g, &eligible, pts));
+                objects[g.frame].push(g.attacked(shifted(&frames[g.frame], &g.indices, d)));
             }
         }
         Method::Removal => {
@@ -507,7 +516,7 @@ fn attack_batch<D: Detector>(
                 let gone = critical(&g.indices, d, budget.share);
                 let pts =
                     g.indices.iter().filter(|i| !gone.contains(i)).map(|&i| frames[g.frame][i as usize]).collect();
-                objects[g.frame].push(object_of(g, &eligible, pts));
+                objects[g.frame].push(g.attacked(pts));
             }
         }
         Method::Generation => {
@@ -522,6 +531,7 @@ fn attack_batch<D: Detector>(
                 f.extend_from_slice(&copies);
                 added.push(Group {
                     frame: g.frame,
+                    object: g.object,
                     box3: g.box3,
                     indices: (start..start + copies.len() as u32).collect(),
                     chamfer: None,
@@ -532,11 +542,8 @@ fn attack_batch<D: Detector>(
             steps += s2;
             for ((g, a), d) in groups.iter().zip(&added).zip(&m2) {
                 let mut pts: Vec<[f32; 4]> = g.indices.iter().map(|&i| frames[g.frame][i as usize]).collect();
-                pts.extend(a.indices.iter().zip(d).map(|(&i, d)| {
-                    let p = grown[g.frame][i as usize];
-                    [p[0] + d[0], p[1] + d[1], p[2] + d[2], p[3]]
-                }));
-                objects[g.frame].push(object_of(g, &eligible, pts));
+                pts.extend(shifted(&grown[g.frame], &a.indices, d));
+                objects[g.frame].push(g.attacked(pts));
             }
         }
     }
@@ -563,15 +570,10 @@ fn batch_loss<D: Detector>(
     targets: &[Vec<Box3>],
     spec: &AdvLossSpec,
 ) -> Result<f64, BaselineError> {
-    let n: usize = frames.iter().map(Vec::len).sum();
-    let zero = Tensor::<2>::zeros([n, 3], &detector.device());
-    let proposals = detector.forward(&PointBatch::new(frames), Some(zero))?;
+    // Without displacements: the same logits as a zero displacement tensor (vfield-detect's
+    // tests/zero_displacement.rs), without building one.
+    let proposals = detector.forward(&PointBatch::new(frames), None)?;
     Ok(adversarial_loss(detector, &proposals, targets, spec)?.host)
-}
-
-fn object_of(g: &Group, eligible: &[Vec<(usize, Vec<u32>)>], points: Vec<[f32; 4]>) -> AttackedObject {
-    let object = eligible[g.frame].iter().find(|(_, idx)| *idx == g.indices).map_or(usize::MAX, |(i, _)| *i);
-    AttackedObject { object, indices: g.indices.clone(), points }
 }
 
 #[cfg(test)]

@@ -196,7 +196,7 @@ pub fn initial_fields(index: &FieldIndex, groups: usize, amplitude: f64, seed: u
         .collect()
 }
 
-fn sha256_hex(bytes: &[u8]) -> String {
+pub(crate) fn sha256_hex(bytes: &[u8]) -> String {
     use sha2::Digest;
     sha2::Sha256::digest(bytes).iter().map(|b| format!("{b:02x}")).collect()
 }

@@ -1,4 +1,5 @@
-//! The baselines of Table 1 on the tiny profile (synthetic scenes, no data on disk): L2 keeps every displacement within eps and Chamfer the object's
+//! The baselines of Table 1 on the tiny profile (synthetic scenes, no data on disk): each attack lowers the
+//! detector's `L_adv` on the attacked objects; L2 keeps every displacement within eps and Chamfer the object's
 //! Chamfer distance; removal removes exactly the stated share of each object's points; generation adds exactly
 //! that share, inside the box; cached examples are reused on a second preparation, recomputed when the
 //! detector's weights or the frame change, and swapped in by the pipeline step.
@@ -11,20 +12,24 @@ use burn::prelude::*;
 use vfield_core::adversarial::{CacheSpec, CachedAdversarial, prepare};
 use vfield_core::baselines::{AttackedFrame, Budget, Method, attack_samples, share_count};
 use vfield_detect::augment::SceneAugment;
-use vfield_detect::{Config as DetectConfig, Frozen, PointPillars, Sample};
+use vfield_detect::{Config as DetectConfig, Detector, Frozen, PointBatch, PointPillars, Sample};
 use vfield_geom::rng::SplitMix64;
 
 /// The tiny profile, untrained (seeded): its proposals all score about 0.01, so the budget counts every
 /// proposal (`min_score = 0`).
 fn detector(seed: u64) -> Frozen<PointPillars> {
-    // The device's seed is the process's: the two tests build their detectors one at a time, or a seed of one
-    // would initialise the other's weights.
+    // The device's seed is the process's, and burn initialises a parameter lazily, when a forward first reads
+    // it: the two tests seed, build and run a first forward one at a time, or one test's draws would
+    // initialise the other's weights.
     static LOCK: std::sync::Mutex<()> = std::sync::Mutex::new(());
     let _guard = LOCK.lock().unwrap_or_else(std::sync::PoisonError::into_inner);
     let cfg = DetectConfig::builtin("tiny").unwrap();
     let device = Device::flex().autodiff();
     device.seed(seed);
-    Frozen::new(PointPillars::new(&cfg.model, &device).unwrap())
+    let model = Frozen::new(PointPillars::new(&cfg.model, &device).unwrap());
+    let first = [frames()[0].points.clone()];
+    model.forward(&PointBatch::new(&first), None).unwrap();
+    model
 }
 
 fn budget() -> Budget {
@@ -48,17 +53,18 @@ fn attack(method: Method, samples: &[Sample]) -> Vec<AttackedFrame> {
 }
 
 #[test]
-#[ignore = "known defect, see the issue 17 note: two attacks of the same frames with a freshly seeded detector differ"]
-fn every_attack_keeps_its_budget_and_is_deterministic() {
+fn every_attack_lowers_the_loss_within_its_budget() {
     let samples = frames();
     for method in Method::ALL {
         let out = attack(method, &samples);
         assert_eq!(out.len(), 2);
         let f = &out[0];
-        // Not asserted: that the attack lowers `L_adv`. On this untrained tiny detector it does not (L2, 25 steps:
-        // 0.4892 -> 0.4898); on the trained small-profile detector the attacks reach 23-62 % ASR
-        // (docs/BENCHMARKS.md). A trained tiny fixture is what this test still needs.
-        assert!(f.batch_loss_clean.is_finite() && f.batch_loss_attacked.is_finite(), "{method:?}");
+        assert!(
+            f.batch_loss_attacked < f.batch_loss_clean,
+            "{method:?}: {} -> {}",
+            f.batch_loss_clean,
+            f.batch_loss_attacked
+        );
         for (s, a) in samples.iter().zip(&out) {
             assert_eq!(a.objects.len(), s.boxes.len(), "{method:?}: every car is attacked");
             for o in &a.objects {
@@ -111,16 +117,16 @@ fn cached_examples_are_reused_and_invalidated() {
     let root = tempfile::tempdir().unwrap();
     let spec =
         CacheSpec { method: Method::L2, budget: budget(), class: "Car".into(), detector_sha256: "weights-a".into() };
-    let first = prepare(&detector(1), &refs, 0, &spec, root.path(), &mut |_, _| {}).unwrap();
+    let (first, _) = prepare(&detector(1), &refs, 0, &spec, root.path(), &mut |_, _| {}).unwrap();
     assert_eq!((first.computed, first.reused), (2, 0));
     assert_eq!(first.objects, 4);
     // A second epoch (or a resumed run) prepares again: nothing is recomputed.
-    let again = prepare(&detector(1), &refs, 0, &spec, root.path(), &mut |_, _| {}).unwrap();
+    let (again, _) = prepare(&detector(1), &refs, 0, &spec, root.path(), &mut |_, _| {}).unwrap();
     assert_eq!((again.computed, again.reused), (0, 2));
     assert_eq!(again.folder, first.folder);
     // Other weights: another folder, everything computed again.
     let other = CacheSpec { detector_sha256: "weights-b".into(), ..spec.clone() };
-    let b = prepare(&detector(2), &refs, 0, &other, root.path(), &mut |_, _| {}).unwrap();
+    let (b, _) = prepare(&detector(2), &refs, 0, &other, root.path(), &mut |_, _| {}).unwrap();
     assert_ne!(b.folder, first.folder);
     assert_eq!(b.computed, 2);
     // Another budget too.
@@ -130,13 +136,17 @@ fn cached_examples_are_reused_and_invalidated() {
     let mut changed = samples.clone();
     changed[1].points[0][0] += 0.5;
     let crefs: Vec<&Sample> = changed.iter().collect();
-    let c = prepare(&detector(1), &crefs, 0, &spec, root.path(), &mut |_, _| {}).unwrap();
+    let (c, _) = prepare(&detector(1), &crefs, 0, &spec, root.path(), &mut |_, _| {}).unwrap();
     assert_eq!((c.computed, c.reused), (1, 1));
 
     // The step swaps one attacked object per scene for its example, deterministically with the pipeline seed.
     let refs: Vec<&Sample> = samples.iter().collect();
-    prepare(&detector(1), &refs, 0, &spec, root.path(), &mut |_, _| {}).unwrap();
+    let (_, prepared) = prepare(&detector(1), &refs, 0, &spec, root.path(), &mut |_, _| {}).unwrap();
     let step = CachedAdversarial::open(root.path(), &spec, &refs, None).unwrap();
+    // What prepare hands back is what the cache holds.
+    for s in &samples {
+        assert_eq!(prepared.frame(&s.id), step.frame(&s.id));
+    }
     let apply = |seed: u64| {
         let mut s = samples[0].clone();
         step.apply(&mut s, &mut SplitMix64::new(seed)).unwrap();

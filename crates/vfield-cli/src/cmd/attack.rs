@@ -10,7 +10,7 @@ use std::time::Instant;
 
 use anyhow::{Context, Result, bail};
 use vfield_bank::FieldBank;
-use vfield_core::adversarial::{CacheSpec, prepare, read_frames};
+use vfield_core::adversarial::{CacheSpec, prepare};
 use vfield_core::attack::{VariantChoice, asr_between, attack_with_bank};
 use vfield_core::baselines::{Budget, Method};
 use vfield_detect::run::evaluate::predict_frames;
@@ -145,7 +145,7 @@ pub fn run(a: &Args) -> Result<()> {
     let root = a.cache.clone().unwrap_or_else(|| a.out.join("examples"));
     let detector = Frozen::new(model);
     let samples: Vec<&Sample> = frames.iter().map(|f| &f.sample).collect();
-    let report = prepare(&detector, &samples, class, &cache_spec, &root, &mut |done, total| {
+    let (report, cached) = prepare(&detector, &samples, class, &cache_spec, &root, &mut |done, total| {
         eprintln!("{}: {done} / {total} frames attacked", method.name());
     })
     .with_context(|| format!("attacking {} with {}", a.data.display(), method.name()))?;
@@ -156,7 +156,9 @@ pub fn run(a: &Args) -> Result<()> {
         report.reused,
         report.folder.display()
     );
-    let examples = read_frames(&root, &cache_spec, &samples)?;
+    let Some(examples) = samples.iter().map(|s| cached.frame(&s.id)).collect::<Option<Vec<_>>>() else {
+        bail!("the prepared examples lack a frame of {} (two frames with one id?)", a.data.display());
+    };
     let attacked: Vec<LabelledFrame> = frames
         .iter()
         .zip(&examples)

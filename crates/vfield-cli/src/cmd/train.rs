@@ -262,7 +262,7 @@ fn adversarial_steps(
     samples: &[vfield_detect::Sample],
     device_name: &str,
 ) -> Result<Vec<std::sync::Arc<dyn vfield_detect::augment::SceneAugment>>> {
-    use vfield_core::adversarial::{CacheSpec, CachedAdversarial, prepare};
+    use vfield_core::adversarial::{CacheSpec, prepare};
     use vfield_core::baselines::{Budget, Method};
     let mut out: Vec<std::sync::Arc<dyn vfield_detect::augment::SceneAugment>> = Vec::new();
     for step in &cfg.augment {
@@ -291,7 +291,7 @@ fn adversarial_steps(
         };
         let refs: Vec<&vfield_detect::Sample> = samples.iter().collect();
         let frozen = vfield_detect::Frozen::new(model);
-        let report = prepare(&frozen, &refs, class, &spec, cache, &mut |done, total| {
+        let (report, examples) = prepare(&frozen, &refs, class, &spec, cache, &mut |done, total| {
             eprintln!("adversarial:{}: {done} / {total} training frames attacked", method.name());
         })
         .with_context(|| format!("preparing the adversarial examples ({}) in {}", method.name(), cache.display()))?;
@@ -302,7 +302,7 @@ fn adversarial_steps(
             report.reused,
             report.folder.display()
         );
-        out.push(std::sync::Arc::new(CachedAdversarial::open(cache, &spec, &refs, *fraction)?));
+        out.push(std::sync::Arc::new(examples.into_step(*fraction)?));
     }
     Ok(out)
 }

@@ -18,8 +18,9 @@ use crate::model::voxel::PillarGrid;
 
 pub use external::SceneAugment;
 pub use gt_sampling::{DbObject, GtDatabase};
-pub use object::{ObjectChoice, ObjectDeformation};
+pub use object::ObjectDeformation;
 pub use vfield::{VfieldAugment, object_policy};
+pub use vfield_bank::ObjectPolicy;
 pub use world::{flip, range_filter, rotate, scale};
 
 use gt_sampling::gt_sample;
@@ -51,14 +52,14 @@ pub enum AugmentError {
         source: vfield_bank::BankError,
     },
     /// A step supplied from outside this crate failed (a cached adversarial example that does not fit its frame).
-    #[error("augmentation step `{step}` on frame {frame}: {message}")]
+    #[error("augmentation step `{step}` on frame {frame}: {source}")]
     Failed {
         /// Step name.
         step: String,
         /// Frame id.
         frame: String,
-        /// What went wrong.
-        message: String,
+        /// The step's own error.
+        source: Box<dyn std::error::Error + Send + Sync>,
     },
 }
 
@@ -132,7 +133,7 @@ impl Augmentor {
                     steps.push(Step::Object(Arc::new(ObjectDeformation {
                         name: "sn".into(),
                         deformation: Box::new(vfield_geom::SnResize { delta: *delta }),
-                        choice: ObjectChoice::All,
+                        choice: ObjectPolicy::All,
                         classes: vec![c],
                         origin: nalgebra::Point3::origin(),
                     })));
@@ -329,7 +330,7 @@ mod tests {
         let ext: Arc<dyn SceneAugment> = Arc::new(ObjectDeformation {
             name: "sn".into(),
             deformation: Box::new(vfield_geom::SnResize { delta: [0.5, 0.0, 0.0] }),
-            choice: ObjectChoice::All,
+            choice: ObjectPolicy::All,
             classes: vec![],
             origin: Point3::origin(),
         });
@@ -391,7 +392,7 @@ mod tests {
         let ext: Arc<dyn SceneAugment> = Arc::new(ObjectDeformation {
             name: "sn".into(),
             deformation: Box::new(vfield_geom::SnResize { delta: [1.0, 0.0, 0.0] }),
-            choice: ObjectChoice::One,
+            choice: ObjectPolicy::One,
             classes: vec![],
             origin: Point3::origin(),
         });

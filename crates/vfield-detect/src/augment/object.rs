@@ -2,22 +2,12 @@
 //! resizing) deforms, as a [`SceneAugment`] step.
 
 use nalgebra::Point3;
+use vfield_bank::ObjectPolicy;
 use vfield_geom::rng::SplitMix64;
 use vfield_geom::{DeformContext, Deformation};
 
 use super::{AugmentError, SceneAugment};
 use crate::data::Sample;
-
-/// Which objects of a scene an [`ObjectDeformation`] deforms.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub enum ObjectChoice {
-    /// One object picked at random (the paper's best setting, supp. Table 8).
-    One,
-    /// Each object with this probability.
-    Fraction(f64),
-    /// Every object.
-    All,
-}
 
 /// Any [`vfield_geom::Deformation`] (a learned field, SN resizing, point noise) as a scene step.
 #[derive(Debug)]
@@ -26,8 +16,8 @@ pub struct ObjectDeformation {
     pub name: String,
     /// The deformation.
     pub deformation: Box<dyn Deformation>,
-    /// Which objects.
-    pub choice: ObjectChoice,
+    /// Which objects (the bank's policy, so every scene-level step chooses the same way).
+    pub choice: ObjectPolicy,
     /// Only objects of these class indices (empty: all).
     pub classes: Vec<usize>,
     /// Sensor origin (the rays the points slide along).
@@ -43,12 +33,7 @@ impl SceneAugment for ObjectDeformation {
         let eligible: Vec<usize> = (0..sample.boxes.len())
             .filter(|&i| self.classes.is_empty() || self.classes.contains(&sample.classes[i]))
             .collect();
-        let chosen: Vec<usize> = match self.choice {
-            ObjectChoice::One if eligible.is_empty() => Vec::new(),
-            ObjectChoice::One => vec![eligible[rng.below(eligible.len())]],
-            ObjectChoice::Fraction(f) => eligible.into_iter().filter(|_| rng.next_f64() < f).collect(),
-            ObjectChoice::All => eligible,
-        };
+        let chosen = self.choice.choose(eligible, rng);
         // The points of every chosen box, found in one pass over the frame (a deformation keeps each point in its
         // own box, so the lists stay valid from one object to the next).
         let boxes: Vec<_> = chosen.iter().map(|&i| sample.boxes[i]).collect();

@@ -71,6 +71,12 @@ impl VfieldAugment {
     pub fn bank(&self) -> &FieldBank {
         &self.bank
     }
+
+    /// Where the bank came from (for logs).
+    #[must_use]
+    pub fn source(&self) -> &Path {
+        &self.source
+    }
 }
 
 impl SceneAugment for VfieldAugment {
@@ -84,13 +90,5 @@ impl SceneAugment for VfieldAugment {
             .deform_scene(&mut sample.points, &sample.boxes, &eligible, &self.policy, rng)
             .map_err(|source| AugmentError::Bank { frame: Some(sample.id.clone()), source })?;
         Ok(())
-    }
-}
-
-impl VfieldAugment {
-    /// Where the bank came from (for logs).
-    #[must_use]
-    pub fn source(&self) -> &Path {
-        &self.source
     }
 }
