@@ -139,6 +139,41 @@ fn learn_inspect_shard_merge_attack() {
         s(&removal),
     ]);
     assert!(err.contains("--bank is for --method vfield"), "{err}");
+
+    // Training with the new steps, as a config names them: the removal baseline's cached examples (prepared
+    // first against the run's detector), the bank's fields and SN. A second run recomputes no example.
+    let train_ids = std::fs::read_to_string(st.data.join("ImageSets/train.txt")).unwrap().lines().count();
+    let sizes =
+        vfield(&["stats", "sizes", "--source", s(&st.data), "--target", s(&st.data), "--target-split", "train"]);
+    assert!(sizes.contains("kind = \"sn\"") && sizes.contains("delta = [0, 0, 0]"), "{sizes}");
+    let steps = format!(
+        "[[augment]]\nkind = \"adversarial\"\nmethod = \"removal\"\ndetector = {:?}\ncache = {:?}\niterations = 2\n\n\
+         [[augment]]\nkind = \"vfield\"\nbank = {:?}\n\n\
+         [[augment]]\nkind = \"sn\"\nclass = \"Car\"\ndelta = [0.1, 0.0, 0.0]\n\n\
+         [[augment]]\nkind = \"point_shuffle\"",
+        s(&st.run),
+        s(&cache),
+        s(&bank)
+    );
+    let cfg_text = std::fs::read_to_string(tiny_config(&st.dir, 1)).unwrap();
+    assert!(cfg_text.contains("[[augment]]\nkind = \"point_shuffle\""));
+    let augmented = st.dir.join("augmented.toml");
+    std::fs::write(&augmented, cfg_text.replace("[[augment]]\nkind = \"point_shuffle\"", &steps)).unwrap();
+    let run2 = st.dir.join("run-augmented");
+    let args = ["train", "--config", s(&augmented), "--data", s(&st.data), "--out", s(&run2), "--quiet"];
+    let out = vfield(&args);
+    assert!(out.contains(&format!("adversarial:removal: {train_ids} examples computed, 0 reused")), "{out}");
+    let resumed = vfield(&[&args[..], &["--resume"]].concat());
+    assert!(resumed.contains(&format!("adversarial:removal: 0 examples computed, {train_ids} reused")), "{resumed}");
+    // The adversarial step must come before GT sampling and the global transforms.
+    let late = cfg_text.replace(
+        "[[augment]]\nkind = \"point_shuffle\"",
+        &format!("[[augment]]\nkind = \"world_scaling\"\nrange = [1.0, 1.0]\n\n{steps}"),
+    );
+    std::fs::write(&augmented, late).unwrap();
+    let err =
+        common::fails(&["train", "--config", s(&augmented), "--data", s(&st.data), "--out", s(&st.dir.join("late"))]);
+    assert!(err.contains("must come before gt_sampling"), "{err}");
 }
 
 /// The shards as a Slurm array job (`sbatch --array=0-1 --wait`), each task finding its shard in
