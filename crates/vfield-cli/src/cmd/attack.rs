@@ -16,7 +16,7 @@ use vfield_core::baselines::{Budget, Method};
 use vfield_detect::run::evaluate::predict_frames;
 use vfield_detect::run::predict::write_predictions;
 use vfield_detect::run::train::{load_run, run_weights};
-use vfield_detect::{Frozen, LabelledFrame, Sample};
+use vfield_detect::{LabelledFrame, Sample};
 
 /// Arguments of `vfield attack`.
 #[derive(Debug, clap::Args)]
@@ -70,7 +70,7 @@ pub fn run(a: &Args) -> Result<()> {
     let baseline = if a.method == "vfield" { None } else { Some(Method::from_name(&a.method)?) };
     // The baselines take gradients through the detector.
     let device = if baseline.is_some() { base.autodiff() } else { base };
-    let (cfg, model) =
+    let (cfg, detector) =
         load_run(&a.run, &device).with_context(|| format!("loading the detector {}", a.run.display()))?;
     let classes = cfg.model.class_names();
     let spec = super::train::Frames {
@@ -82,7 +82,7 @@ pub fn run(a: &Args) -> Result<()> {
     };
     let frames = super::train::load_split(&a.data, &spec)?.frames;
     let bs = cfg.train.batch_size;
-    let clean = predict_frames(&model, &frames, bs)?;
+    let clean = predict_frames(&detector, &frames, bs)?;
     let origin = nalgebra::Point3::origin();
     let Some(method) = baseline else {
         let Some(bank_path) = &a.bank else { bail!("--method vfield needs --bank") };
@@ -105,7 +105,7 @@ pub fn run(a: &Args) -> Result<()> {
             let start = Instant::now();
             let (deformed, applied) = attack_with_bank(&bank, &frames, class, choice, &origin)?;
             let seconds = start.elapsed().as_secs_f64();
-            let dets = predict_frames(&model, &deformed, bs)?;
+            let dets = predict_frames(&detector, &deformed, bs)?;
             write_predictions(&out, &deformed, &dets, &classes)?;
             let manifest: Vec<serde_json::Value> = frames
                 .iter()
@@ -119,9 +119,16 @@ pub fn run(a: &Args) -> Result<()> {
                 .collect();
             let text = serde_json::to_string_pretty(&serde_json::json!({ "bank": bank_path, "frames": manifest }))?;
             crashd_io::write_atomic(&out.join("manifest.json"), text.as_bytes())?;
-            let asr = asr_between(&model, &frames, &clean, &dets, &bank.meta().class)?;
+            let asr = asr_between(&detector, &frames, &clean, &dets, &bank.meta().class)?;
             let objects = applied.iter().map(Vec::len).sum();
-            summary(&out, "vfield", &serde_json::json!({ "bank": bank_path }), objects, seconds, &asr)?;
+            summary(
+                &out,
+                "vfield",
+                &serde_json::json!({ "bank": bank_path }),
+                objects,
+                (objects > 0).then_some((objects, seconds)),
+                &asr,
+            )?;
         }
         return Ok(());
     };
@@ -143,7 +150,6 @@ pub fn run(a: &Args) -> Result<()> {
         detector_sha256: vfield_core::learn::file_sha256(&weights)?,
     };
     let root = a.cache.clone().unwrap_or_else(|| a.out.join("examples"));
-    let detector = Frozen::new(model);
     let samples: Vec<&Sample> = frames.iter().map(|f| &f.sample).collect();
     let (report, cached) = prepare(&detector, &samples, class, &cache_spec, &root, &mut |done, total| {
         eprintln!("{}: {done} / {total} frames attacked", method.name());
@@ -188,9 +194,9 @@ pub fn run(a: &Args) -> Result<()> {
     crashd_io::write_atomic(&a.out.join("manifest.json"), text.as_bytes())?;
     let asr = asr_between(&detector, &frames, &clean, &dets, &classes[class])?;
     let objects = examples.iter().map(|e| e.objects.len()).sum();
-    // Time per object only when this run attacked them all (a reused cache took no time).
-    let seconds = if report.reused == 0 { report.seconds } else { f64::NAN };
-    summary(&a.out, method.name(), &serde_json::to_value(budget)?, objects, seconds, &asr)
+    // Timed over the objects attacked now (a reused example took no time).
+    let timed = (report.objects > 0).then_some((report.objects, report.seconds));
+    summary(&a.out, method.name(), &serde_json::to_value(budget)?, objects, timed, &asr)
 }
 
 /// Prints the ASR and writes `OUT/attack.json`.
@@ -199,20 +205,21 @@ fn summary(
     method: &str,
     budget: &serde_json::Value,
     objects: usize,
-    seconds: f64,
+    timed: Option<(usize, f64)>,
     asr: &vfield_core::attack::Asr,
 ) -> Result<()> {
-    let per_object = seconds / objects.max(1) as f64;
+    let per_object = timed.map(|(n, s)| s / n as f64);
     println!("{}: {}", out.display(), asr.definition());
-    if seconds.is_finite() {
-        println!("{method}: {objects} objects attacked in {seconds:.3} s ({per_object:.6} s per object)");
+    if let (Some((n, s)), Some(p)) = (timed, per_object) {
+        println!("{method}: {n} objects attacked in {s:.3} s ({p:.6} s per object)");
     }
     let json = serde_json::json!({
         "method": method,
         "budget": budget,
         "objects": objects,
-        "seconds": seconds.is_finite().then_some(seconds),
-        "seconds_per_object": seconds.is_finite().then_some(per_object),
+        "objects_timed": timed.map(|(n, _)| n),
+        "seconds": timed.map(|(_, s)| s),
+        "seconds_per_object": per_object,
         "asr_percent": asr.asr_percent,
         "found_clean": asr.found_clean,
         "missed_after": asr.missed_after,

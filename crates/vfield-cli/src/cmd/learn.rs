@@ -8,8 +8,8 @@ use std::path::{Path, PathBuf};
 use anyhow::{Context, Result, bail};
 use vfield_bank::ShardSpec;
 use vfield_core::learn::{EpochRecord, LearnObserver, LearnOptions, file_sha256, learn};
+use vfield_detect::Sample;
 use vfield_detect::run::train::{load_run, run_weights};
-use vfield_detect::{Frozen, Sample};
 
 /// Arguments of `vfield learn`.
 #[derive(Debug, clap::Args)]
@@ -125,13 +125,12 @@ pub fn run(a: &Args) -> Result<()> {
         None => vfield_core::Config::default(),
     };
     let device = super::train::device(&a.device)?.autodiff();
-    let (dcfg, model) =
+    let (dcfg, detector) =
         load_run(&a.run, &device).with_context(|| format!("loading the detector {}", a.run.display()))?;
     let (weights, epoch) = run_weights(&a.run)?;
     if let Some(e) = epoch {
         eprintln!("warning: {} has not finished training; using its checkpoint of epoch {e}", a.run.display());
     }
-    let detector = Frozen::new(model);
     let classes = dcfg.model.class_names();
     let base = super::train::Frames {
         split: &dcfg.data.train_split,

@@ -272,7 +272,7 @@ fn adversarial_steps(
         };
         let method = Method::from_name(method)?;
         let dev = device(device_name)?.autodiff();
-        let (dcfg, model) = vfield_detect::run::train::load_run(detector, &dev)
+        let (dcfg, frozen) = vfield_detect::run::train::load_run(detector, &dev)
             .with_context(|| format!("loading the detector {} of the adversarial step", detector.display()))?;
         let classes = dcfg.model.class_names();
         let Some(class) = classes.iter().position(|c| c == "Car") else {
@@ -290,7 +290,6 @@ fn adversarial_steps(
             detector_sha256: vfield_core::learn::file_sha256(&weights)?,
         };
         let refs: Vec<&vfield_detect::Sample> = samples.iter().collect();
-        let frozen = vfield_detect::Frozen::new(model);
         let (report, examples) = prepare(&frozen, &refs, class, &spec, cache, &mut |done, total| {
             eprintln!("adversarial:{}: {done} / {total} training frames attacked", method.name());
         })

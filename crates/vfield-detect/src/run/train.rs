@@ -18,6 +18,7 @@ use serde::{Deserialize, Serialize};
 use crate::augment::{AugmentError, Augmentor, GtDatabase, SceneAugment};
 use crate::config::{AugmentStep, Config, ConfigError};
 use crate::data::{LabelledFrame, Sample};
+use crate::detector::Frozen;
 use crate::detector::{DetectError, PointBatch};
 use crate::model::pointpillars::{ModelError, PointPillars};
 use crate::model::voxel::PillarGrid;
@@ -707,15 +708,16 @@ pub fn run_weights(run_dir: &Path) -> Result<(PathBuf, Option<usize>), TrainErro
 }
 
 /// Loads the trained model of a run directory (its `config.toml` and the weights of [`run_weights`]) on
-/// `device`.
+/// `device`, frozen: every user of a trained detector (prediction, attacks, learning fields) wants its running
+/// statistics, and on an autodiff device an unfrozen model's batch norm would use each batch's instead.
 ///
 /// # Errors
 /// [`TrainError`] naming the missing or unreadable file.
-pub fn load_run(run_dir: &Path, device: &Device) -> Result<(Config, PointPillars), TrainError> {
+pub fn load_run(run_dir: &Path, device: &Device) -> Result<(Config, Frozen<PointPillars>), TrainError> {
     let cfg = Config::load(&run_dir.join("config.toml"))?;
     let model = PointPillars::new(&cfg.model, device)?.with_post(cfg.post.clone());
     let (path, _) = run_weights(run_dir)?;
-    Ok((cfg, model.load(&path)?))
+    Ok((cfg, Frozen::new(model.load(&path)?)))
 }
 
 #[cfg(test)]
