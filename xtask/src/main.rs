@@ -7,6 +7,7 @@ use std::process::Command;
 use anyhow::{Context, Result, bail};
 
 mod fields;
+mod regress;
 
 const USAGE: &str = "\
 usage: cargo xtask <task>
@@ -14,6 +15,17 @@ usage: cargo xtask <task>
 tasks:
   ci        format check, clippy (-D warnings), the whole test suite and the burn-wgpu smoke test (needs a
             Vulkan driver: scripts/install-vulkan.sh): exactly what .ci/run runs
+  bench-kitti
+            the paper's Table 1 (PointPillars block and the no-learn row) on the embedded default: renders the
+            KITTI-like, CrashD-like and Waymo-like sets, trains every row, learns the fields, attacks, evaluates and
+            writes report.md, metrics.json and figures/ into --out (default target/bench-kitti/PROFILE). A job
+            graph: a rerun continues a killed run. Options as `vfield bench kitti --help`: --profile smoke|default|
+            paper, --seeds K, --rows A,B, --jobs N, --shard i/K, --kitti / --waymo / --crashd DIR (real data).
+            `cargo xtask bench-kitti report DIR` merges what the shards of a run wrote
+  ci-regress
+            the smoke benchmark compared with the committed expected metrics (tests/expected/ci_regress.json);
+            fails with a table of what moved. --update rewrites the expectations from --seeds K runs (default 3),
+            the tolerance of each number from their spread; --vfield BIN uses that binary instead of building one
   demo      the end-to-end run on the embedded default (see README)
   learning-check
             vfield-detect's learning check (about 22 minutes on 2 cores): simulate 600 KITTI-like frames, train
@@ -34,6 +46,8 @@ fn main() -> Result<()> {
     match args.first().map(String::as_str) {
         Some("ci") => ci(),
         Some("demo") => demo(&args[1..]),
+        Some("bench-kitti") => bench_kitti(&args[1..]),
+        Some("ci-regress") => regress::ci_regress(&args[1..]),
         Some("learning-check") => learning_check(&args[1..]),
         Some("field-study") => fields::field_study(&args[1..]),
         Some("-h" | "--help" | "help") | None => {
@@ -112,6 +126,12 @@ fn ci() -> Result<()> {
         test.env("VFIELD_SAMPLE_DATA", p);
     }
     run("tests (burn-wgpu and vfield-geom's rayon / serde compiled in)", &mut test)?;
+    // The smoke benchmark against its committed expectations, with the `vfield` binary the test step built (a
+    // release build would compile burn a second time).
+    let target = std::env::var_os("CARGO_TARGET_DIR").map_or_else(|| root.join("target"), PathBuf::from);
+    let debug_vfield = target.join("debug/vfield").to_string_lossy().into_owned();
+    println!("\n==> ci-regress (the smoke benchmark against tests/expected/ci_regress.json)");
+    regress::ci_regress(&["--vfield".to_string(), debug_vfield])?;
     python_package(&root)?;
     println!("\nci: all steps passed");
     Ok(())
@@ -155,6 +175,11 @@ pub(crate) struct Vfield {
 }
 
 impl Vfield {
+    /// An existing binary (a CI build's `target/debug/vfield`).
+    pub(crate) fn at(root: &Path, bin: PathBuf) -> Self {
+        Self { root: root.to_path_buf(), bin }
+    }
+
     pub(crate) fn build(root: &Path) -> Result<Self> {
         run("build the vfield binary", cargo(root).args(["build", "--release", "-q", "-p", "vfield-cli"]))?;
         let target = std::env::var_os("CARGO_TARGET_DIR").map_or_else(|| root.join("target"), PathBuf::from);
@@ -200,6 +225,31 @@ impl Vfield {
             ],
         )
     }
+}
+
+/// `cargo xtask bench-kitti [ARGS]`: `vfield bench kitti ARGS` with the release binary (`report DIR`: `vfield bench
+/// report DIR`), the run folder defaulting to `target/bench-kitti/PROFILE`.
+fn bench_kitti(extra: &[String]) -> Result<()> {
+    let root = root()?;
+    let vf = Vfield::build(&root)?;
+    let mut args: Vec<String> = vec!["bench".into()];
+    if extra.first().map(String::as_str) == Some("report") {
+        args.extend(extra.iter().cloned());
+    } else {
+        args.push("kitti".into());
+        args.extend(extra.iter().cloned());
+        if !extra.iter().any(|a| a == "--out") {
+            let profile = extra
+                .iter()
+                .position(|a| a == "--profile")
+                .and_then(|i| extra.get(i + 1))
+                .map_or("default", String::as_str);
+            args.push("--out".into());
+            args.push(root.join("target/bench-kitti").join(profile).to_string_lossy().into_owned());
+        }
+    }
+    let refs: Vec<&str> = args.iter().map(String::as_str).collect();
+    vf.run("bench-kitti", &refs)
 }
 
 /// The options of a task that takes `--out DIR` (default `out`) and `--<name> N` (default `default`, returned as

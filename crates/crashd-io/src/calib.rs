@@ -133,6 +133,26 @@ impl Calib {
         self.velo_from_imu
     }
 
+    /// The same calibration for a LiDAR frame whose origin is `dz` metres higher (every point's z lowered by `dz`,
+    /// as the transfer transform does): camera coordinates, 2D projections and camera boxes of the scene stay what
+    /// they were, so boxes written through it land where the labels of the original frame are.
+    #[must_use]
+    pub fn with_lidar_lowered(&self, dz: f64) -> Self {
+        let mut cam_from_velo = self.cam_from_velo;
+        for r in 0..3 {
+            cam_from_velo[(r, 3)] += cam_from_velo[(r, 2)] * dz;
+        }
+        let velo_from_imu = self.velo_from_imu.map(|mut m| {
+            m[(2, 3)] -= dz;
+            m
+        });
+        // A translation of the LiDAR frame keeps `R0_rect * Tr_velo_to_cam` invertible.
+        match Self::with_projections(self.p2, self.p013, self.rect_from_cam, cam_from_velo, velo_from_imu) {
+            Ok(c) => c,
+            Err(_) => *self,
+        }
+    }
+
     /// The calibration as KITTI text, readable by [`parse_calib`]: `P0`-`P3` (those known), `R0_rect`,
     /// `Tr_velo_to_cam`, and `Tr_imu_to_velo` when known (7 lines for a complete calibration).
     #[must_use]

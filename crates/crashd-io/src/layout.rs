@@ -104,7 +104,7 @@ pub fn open_layout(path: &Path, layout: Layout) -> Result<Opened, IoError> {
 }
 
 /// How [`open_with`] opens a dataset.
-#[derive(Debug, Clone, Default, PartialEq, Eq)]
+#[derive(Debug, Clone, Default, PartialEq)]
 pub struct OpenOptions {
     /// `ImageSets/<split>.txt` (a name, or a path to a split file), for the layouts that have splits (KITTI, Waymo
     /// in KITTI format); `None`: every frame.
@@ -112,6 +112,10 @@ pub struct OpenOptions {
     /// A KITTI frame without labels or calibration is an error (training), not a warning
     /// ([`KittiOptions::require_annotations`]).
     pub require_annotations: bool,
+    /// The paper's transfer protocol for KITTI-trained detectors on Waymo data
+    /// ([`crate::waymo::TransferTransform`]: crop, ground lowered), applied as each frame is loaded. Only a Waymo
+    /// KITTI-format folder takes it; asked of another layout it is an [`IoError::Structure`].
+    pub transfer: Option<crate::waymo::TransferTransform>,
 }
 
 /// [`open_layout`] restricted to a split.
@@ -128,6 +132,16 @@ pub fn open_layout_split(path: &Path, layout: Layout, split: Option<&str>) -> Re
 /// The reader's open error; [`IoError::Structure`] for a split asked of a CrashD folder, which has none.
 pub fn open_layout_with(path: &Path, layout: Layout, opts: &OpenOptions) -> Result<Opened, IoError> {
     let split = opts.split.clone();
+    if opts.transfer.is_some() && layout != Layout::WaymoKitti {
+        return Err(IoError::structure(
+            path,
+            format!(
+                "is a {} folder: the transfer transform (crop, ground lowered by 1.6 m) is the protocol of Waymo \
+                 data in KITTI format",
+                layout.name()
+            ),
+        ));
+    }
     let opened = match layout {
         Layout::Kitti => Opened {
             layout,
@@ -141,7 +155,10 @@ pub fn open_layout_with(path: &Path, layout: Layout, opts: &OpenOptions) -> Resu
         },
         Layout::WaymoKitti => Opened {
             layout,
-            source: Box::new(WaymoDir::open(path, WaymoOptions { split, ..WaymoOptions::default() })?),
+            source: Box::new(WaymoDir::open(
+                path,
+                WaymoOptions { split, transfer: opts.transfer, ..WaymoOptions::default() },
+            )?),
             problems: Vec::new(),
             warnings: Vec::new(),
             folder_of: None,

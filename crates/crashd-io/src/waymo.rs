@@ -40,8 +40,11 @@ impl TransferTransform {
 
     /// Crops and lowers the points and the LiDAR boxes of a frame. Objects whose box centre leaves the crop are
     /// removed; objects without a LiDAR box (DontCare) are kept. Camera boxes and 2D boxes describe the image and
-    /// are left as they are.
+    /// are left as they are, and the calibration follows the lowered LiDAR frame ([`crate::Calib::with_lidar_lowered`]):
+    /// a box found in the transformed frame and written through it is a box of the original camera frame, where
+    /// the dataset's labels are.
     pub fn apply(&self, frame: &mut Frame) {
+        frame.calib = frame.calib.map(|c| c.with_lidar_lowered(self.lower_m));
         let keep: Vec<bool> = frame.points.iter().map(|p| self.keeps(f64::from(p[0]), f64::from(p[1]))).collect();
         let before = frame.points.len();
         retain_with_extra(&mut frame.points, frame.meta.extra.as_mut(), &keep);

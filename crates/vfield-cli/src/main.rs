@@ -81,6 +81,9 @@ enum Command {
     /// Figures: an object before and after a field coloured by displacement (`field`), a frame from above with
     /// ground truth and predictions (`bev`); PNG, and PLY for 3D viewers.
     Render(Box<cmd::render::Args>),
+    /// Benchmarks: `kitti`, the paper's Table 1 as a resumable, shardable job graph (`cargo xtask bench-kitti`), and
+    /// `report DIR`, its report from the jobs a run folder holds
+    Bench(cmd::bench::Args),
 }
 
 fn main() -> ExitCode {
@@ -100,6 +103,7 @@ fn main() -> ExitCode {
         Command::Stats(a) => cmd::stats::run(&a),
         Command::Augment(a) => cmd::augment::run(&a),
         Command::Render(a) => cmd::render::run(&a),
+        Command::Bench(a) => cmd::bench::run(&a),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

@@ -148,6 +148,48 @@ pub fn resolve_split(split: &Path, root: Option<&Path>) -> PathBuf {
 /// lines); [`EvalError::Dir`] for a missing prediction directory; [`EvalError::NoPredictions`] when not one
 /// frame has a prediction file (a detector that finds nothing still writes an empty file per frame).
 pub fn load_kitti_dirs(gt_dir: &Path, pred_dir: &Path, split: Option<&Path>, two_d: TwoD) -> Result<Loaded, EvalError> {
+    load_kitti_dirs_with(gt_dir, pred_dir, split, two_d, None)
+}
+
+/// The calibration folder beside a label folder (`training/label_0` -> `training/calib`).
+fn calib_dir_of(labels: &Path) -> PathBuf {
+    labels.parent().map_or_else(|| PathBuf::from("calib"), |p| p.join("calib"))
+}
+
+/// Keeps the objects of one frame that the transfer transform keeps: `DontCare` always, every other object when
+/// the centre of its LiDAR box (its camera box through the frame's calibration) lies in the crop.
+fn keep_in_transfer_crop(
+    objects: Vec<crashd_io::Object>,
+    calib: &crashd_io::Calib,
+    transfer: &crashd_io::waymo::TransferTransform,
+) -> Vec<crashd_io::Object> {
+    let rig = calib.rig();
+    objects
+        .into_iter()
+        .filter(|o| {
+            o.class_name == crate::object::DONT_CARE || {
+                let b = rig.velo_from_camera_box(&o.camera_box);
+                transfer.keeps(b.center.x, b.center.y)
+            }
+        })
+        .collect()
+}
+
+/// [`load_kitti_dirs`], and with `transfer` the paper's transfer protocol for Waymo data: ground truth and
+/// predictions are restricted to the objects whose LiDAR box centre lies in the transform's crop (x in [0, 70] m,
+/// |y| <= 40 m by default), each frame's calibration read from the `calib/` folder beside the label folder
+/// (`training/label_0` -> `training/calib`). The crop is the region the transformed input covers: a car outside
+/// it is neither missed nor found.
+///
+/// # Errors
+/// As [`load_kitti_dirs`]; [`EvalError::Io`] for a missing or malformed calibration file when `transfer` is set.
+pub fn load_kitti_dirs_with(
+    gt_dir: &Path,
+    pred_dir: &Path,
+    split: Option<&Path>,
+    two_d: TwoD,
+    transfer: Option<&crashd_io::waymo::TransferTransform>,
+) -> Result<Loaded, EvalError> {
     let gt = resolve_gt_dir(gt_dir)?;
     let labels = gt.labels.clone();
     let gt_ids = crashd_io::kitti::list_stems(&labels, "txt")?;
@@ -182,9 +224,14 @@ pub fn load_kitti_dirs(gt_dir: &Path, pred_dir: &Path, split: Option<&Path>, two
     let raw: Vec<Raw> = ids
         .par_iter()
         .map(|id| {
-            let gt = crashd_io::read_label_file(&labels.join(format!("{id}.txt")))?;
+            let mut gt = crashd_io::read_label_file(&labels.join(format!("{id}.txt")))?;
             let pred_path: PathBuf = pred_dir.join(format!("{id}.txt"));
-            let dt = if pred_path.is_file() { Some(crashd_io::read_label_file(&pred_path)?) } else { None };
+            let mut dt = if pred_path.is_file() { Some(crashd_io::read_label_file(&pred_path)?) } else { None };
+            if let Some(t) = transfer {
+                let calib = crashd_io::read_calib_file(&calib_dir_of(&labels).join(format!("{id}.txt")))?;
+                gt = keep_in_transfer_crop(gt, &calib, t);
+                dt = dt.map(|d| keep_in_transfer_crop(d, &calib, t));
+            }
             Ok((id.clone(), gt, dt))
         })
         .collect::<Result<_, EvalError>>()?;

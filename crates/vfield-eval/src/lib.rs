@@ -17,7 +17,6 @@
 //! - [`breakdown`]: group labels (CrashD normal/rare x clean/crash, the 24 fine classes) and per-group AP.
 //! - [`dataset`]: KITTI-format label / prediction directories -> frames.
 //! - [`report`]: Markdown tables, the JSON schema, per-frame TP / FP / FN lists.
-//! - [`plot`]: PR curves as PNG.
 //! - [`synth`]: seeded KITTI-like sets for benches and tests.
 //!
 //! ## Exactness
@@ -41,7 +40,6 @@ pub mod diagnose;
 pub mod error;
 pub mod kitti;
 pub mod object;
-pub mod plot;
 pub mod report;
 pub mod synth;
 

@@ -129,6 +129,11 @@ fn the_transfer_transform_puts_the_ground_at_the_height_kitti_models_expect() {
             let bottom = b.center.z - 0.5 * b.size.z;
             let slack = 0.2 + 0.015 * (b.center.x - 1.43).abs() + 0.01 * b.center.y.abs();
             assert!((bottom + 1.6).abs() < slack, "frame {i}: box bottom at {bottom} at {:?}", b.center);
+            // The calibration follows the lowered frame: the lowered box maps to the label's camera box, so a
+            // detection written through it lands in the dataset's own camera frame.
+            let cam = f.calib.unwrap().rig().camera_from_velo_box(&b);
+            let d = (cam.location - o.camera_box.location).norm();
+            assert!(d < 1e-6, "frame {i}: lowered box maps {d} m away from its label");
         }
     }
 }

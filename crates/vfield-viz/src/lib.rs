@@ -7,6 +7,8 @@
 //! |---|---|
 //! | [`field_figure`] | one object before and after a field, in its own frame, points coloured by their displacement along the view ray, in cm (the paper's Figs. 1 and 4) |
 //! | [`bev_figure`] | a frame from above: points coloured by height, ground truth and predicted boxes, the sensor |
+//! | [`curve_figure`] | lines on unit axes with a legend (PR curves) |
+//! | [`bar_figure`] | grouped bars with error bars (AP per training row and domain) |
 //! | [`Image::save_png`] | the PNG file |
 //!
 //! and the colour maps they share ([`diverging`], [`sequential`]), which `vfield render` also writes into PLY
@@ -21,6 +23,9 @@ use plotters::coord::types::RangedCoordf64;
 use plotters::prelude::*;
 use plotters::style::{FontStyle, register_font};
 use vfield_geom::Box3;
+
+mod charts;
+pub use charts::{Bar, Curve, bar_figure, curve_figure};
 
 /// DejaVu Sans (Bitstream Vera licence, `fonts/LICENSE-DejaVu.txt`).
 static FONT: &[u8] = include_bytes!("../fonts/DejaVuSans.ttf");

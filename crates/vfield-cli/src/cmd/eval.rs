@@ -11,7 +11,7 @@ use vfield_eval::bootstrap::{BootstrapSpec, bootstrap, bootstrap_groups, bootstr
 use vfield_eval::breakdown::{CrashdSplits, evaluate_groups};
 use vfield_eval::config::{class_specs, parse_score_threshold};
 use vfield_eval::counts::{TABLE12_IOUS, tp_fp_fn};
-use vfield_eval::dataset::{TwoD, load_kitti_dirs};
+use vfield_eval::dataset::{Loaded, TwoD, load_kitti_dirs_with};
 use vfield_eval::diagnose::{MatchSpec, diagnose, markdown};
 use vfield_eval::{ClassSpec, Difficulty, EvalConfig, Metric, PreparedFrames, report};
 
@@ -101,6 +101,12 @@ pub struct Args {
     /// Print only the timing and the output paths, not the tables.
     #[arg(long)]
     pub quiet: bool,
+    /// The paper's transfer protocol for Waymo data (with `vfield predict --transfer`): only the ground truth and
+    /// predictions whose LiDAR box centre lies in the transform's crop (x in [0, 70] m, |y| <= 40 m) count, each
+    /// frame's calibration read from the `calib/` folder beside the label folder. Give `--iou Car=0.5` for the
+    /// paper's Waymo column.
+    #[arg(long)]
+    pub transfer: bool,
 }
 
 fn classes(a: &Args) -> Result<Vec<ClassSpec>> {
@@ -218,7 +224,11 @@ fn print_findings(loaded: &vfield_eval::dataset::Loaded, pred: &Path) {
 pub fn run(a: &Args) -> Result<()> {
     let t0 = Instant::now();
     let two_d = if a.no_2d { TwoD::No } else { TwoD::Auto };
-    let mut loaded = load_kitti_dirs(&a.gt, &a.pred, a.split.as_deref(), two_d)?;
+    let transfer = a.transfer.then(crashd_io::waymo::TransferTransform::default);
+    let load = |pred: &Path| -> Result<Loaded> {
+        Ok(load_kitti_dirs_with(&a.gt, pred, a.split.as_deref(), two_d, transfer.as_ref())?)
+    };
+    let mut loaded = load(&a.pred)?;
     print_findings(&loaded, &a.pred);
     let splits = match &a.crashd_splits {
         Some(d) => Some(CrashdSplits::read(d).with_context(|| format!("--crashd-splits {}", d.display()))?),
@@ -248,8 +258,7 @@ pub fn run(a: &Args) -> Result<()> {
         .compare
         .iter()
         .map(|dir| {
-            let other = load_kitti_dirs(&a.gt, dir, a.split.as_deref(), two_d)
-                .with_context(|| format!("--compare {}", dir.display()))?;
+            let other = load(dir).with_context(|| format!("--compare {}", dir.display()))?;
             for w in &other.warnings {
                 eprintln!("warning: --compare {}: {w}", dir.display());
             }
@@ -336,7 +345,7 @@ pub fn run(a: &Args) -> Result<()> {
             }
         }
         md.push('\n');
-        if a.bootstrap > 0 {
+        let group_boot = if a.bootstrap > 0 {
             let b = bootstrap_groups(&sets, &cfg, &bootstrap_spec(a))?;
             for c in &cfg.classes {
                 md.push_str(&report::bootstrap_groups_markdown(
@@ -347,12 +356,34 @@ pub fn run(a: &Args) -> Result<()> {
                     group_difficulty,
                 ));
             }
-        }
+            Some(b)
+        } else {
+            None
+        };
         if let (true, Some(splits)) = (a.bootstrap > 0, &splits) {
             md.push_str(&twin_report(a, splits, &prepared, &cfg, group_difficulty)?);
         }
         if let Some(path) = &a.groups_json {
-            let json = serde_json::to_string_pretty(&groups).context("serialising groups")?;
+            // Per group: its frames and metrics, its TP / FP / FN at each class's 3D IoU (supp. Table 11's
+            // counts), and with --bootstrap the intervals of the first prediction set.
+            let mut out = serde_json::Map::new();
+            for (g, idx) in vfield_eval::breakdown::group_indices(&loaded.frames) {
+                let Some(e) = groups.get(&g) else { continue };
+                let mut v = serde_json::to_value(e).context("serialising groups")?;
+                let counts: Vec<_> = cfg
+                    .classes
+                    .iter()
+                    .flat_map(|c| {
+                        tp_fp_fn(&prepared, Some(&idx), c, group_difficulty, Metric::Box3d, &[c.iou_3d], a.count_score)
+                    })
+                    .collect();
+                v["counts"] = serde_json::to_value(&counts).context("serialising counts")?;
+                if let Some(b) = group_boot.as_ref().and_then(|b| b.get(&g)) {
+                    v["bootstrap"] = serde_json::to_value(&b.sets[0]).context("serialising intervals")?;
+                }
+                out.insert(g, v);
+            }
+            let json = serde_json::to_string_pretty(&out).context("serialising groups")?;
             report::write_text(path, &json)?;
             eprintln!("per-group JSON: {}", path.display());
         }
@@ -368,8 +399,7 @@ pub fn run(a: &Args) -> Result<()> {
     }
 
     if let Some(deformed_dir) = &a.asr_pred {
-        let deformed = load_kitti_dirs(&a.gt, deformed_dir, a.split.as_deref(), two_d)
-            .with_context(|| format!("--asr-pred {}", deformed_dir.display()))?;
+        let deformed = load(deformed_dir).with_context(|| format!("--asr-pred {}", deformed_dir.display()))?;
         if let Some(first) = deformed.predictions_without_gt.first() {
             eprintln!(
                 "warning: {} prediction file(s) in {} have no ground truth and are not evaluated, e.g. {first}.txt",
@@ -400,7 +430,7 @@ pub fn run(a: &Args) -> Result<()> {
         eprintln!("metrics JSON: {}", path.display());
     }
     if let Some(dir) = &a.plots {
-        let written = vfield_eval::plot::write_pr_curves(&evaluation, dir)?;
+        let written = write_pr_curves(&evaluation, dir)?;
         eprintln!("PR curves: {} PNGs in {}", written.len(), dir.display());
     }
     if !loaded.missing_predictions.is_empty() {
@@ -417,4 +447,40 @@ pub fn run(a: &Args) -> Result<()> {
         evaluation.rows.len()
     );
     Ok(())
+}
+
+/// PR curves as PNG, one per class and metric, one line per difficulty: precision at the devkit's 41 recall
+/// positions (x = i / 40, as the C++ devkit plots them), drawn by vfield-viz. Returns the paths written.
+pub fn write_pr_curves(e: &vfield_eval::Evaluation, dir: &Path) -> Result<Vec<PathBuf>> {
+    std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+    let mut keys: Vec<(String, Metric, f64)> = Vec::new();
+    for r in &e.rows {
+        if !keys.iter().any(|k| k.0 == r.class && k.1 == r.metric) {
+            keys.push((r.class.clone(), r.metric, r.iou));
+        }
+    }
+    let mut out = Vec::new();
+    for (class, metric, iou) in keys {
+        let curves: Vec<vfield_viz::Curve> = e
+            .rows
+            .iter()
+            .filter(|r| r.class == class && r.metric == metric)
+            .map(|r| vfield_viz::Curve {
+                label: format!("{} (AP R40 {:.2})", r.difficulty.name(), r.ap_r40),
+                points: pr_points(&r.precision),
+            })
+            .collect();
+        let title = format!("{class} {} IoU {iou:.2}", metric.name());
+        let img = vfield_viz::curve_figure(&title, "recall", "precision", &curves, 640, 460)?;
+        let path = dir.join(format!("{}_{}_pr.png", class.to_ascii_lowercase(), metric.name()));
+        img.save_png(&path)?;
+        out.push(path);
+    }
+    Ok(out)
+}
+
+/// The devkit's sampled precisions as points: recall `i / (n - 1)` for the `n` samples.
+pub fn pr_points(precision: &[f64]) -> Vec<(f64, f64)> {
+    let last = precision.len().saturating_sub(1).max(1) as f64;
+    precision.iter().enumerate().map(|(i, p)| (i as f64 / last, *p)).collect()
 }

@@ -24,12 +24,22 @@ pub struct Args {
     /// Backend: `flex` (CPU, default) or `wgpu`.
     #[arg(long, default_value = "flex")]
     pub device: String,
+    /// Waymo data in KITTI format for a KITTI-trained detector: read it through the paper's transfer transform
+    /// (points and boxes cropped to x in [0, 70] m, |y| <= 40 m, and lowered 1.6 m to KITTI's sensor height). The
+    /// boxes are written in the dataset's own camera frame, to be evaluated against its labels with
+    /// `vfield eval --transfer --iou Car=0.5`.
+    #[arg(long)]
+    pub transfer: bool,
 }
 
 pub fn run(a: &Args) -> Result<()> {
     let device = super::train::device(&a.device)?;
-    let split = (!a.split.is_empty()).then_some(a.split.as_str());
-    let opened = crashd_io::layout::open_split(&a.data, split)
+    let opts = crashd_io::layout::OpenOptions {
+        split: (!a.split.is_empty()).then(|| a.split.clone()),
+        transfer: a.transfer.then(crashd_io::waymo::TransferTransform::default),
+        ..crashd_io::layout::OpenOptions::default()
+    };
+    let opened = crashd_io::layout::open_with(&a.data, &opts)
         .with_context(|| format!("opening {} (split `{}`)", a.data.display(), a.split))?;
     for p in &opened.problems {
         eprintln!("warning: {p}");

@@ -85,6 +85,7 @@ pub fn load_split(data: &Path, f: &Frames<'_>) -> Result<Loaded> {
     let opts = crashd_io::layout::OpenOptions {
         split: (!split.is_empty()).then(|| split.to_string()),
         require_annotations: f.require_annotations,
+        transfer: None,
     };
     let opened = crashd_io::layout::open_with(data, &opts)
         .with_context(|| format!("opening {} (split `{split}`)", data.display()))?;

@@ -1,0 +1,221 @@
+//! `vfield bench kitti`: the paper's Table 1 (PointPillars block, plus the no-learn row) as a job graph, on the
+//! embedded default (simulated KITTI-like, CrashD-like and Waymo-like sets) or on real data; and `vfield bench
+//! report DIR`, which writes the report from what the jobs (of any number of shards) wrote. `cargo xtask
+//! bench-kitti` builds the release binary and runs this.
+
+use std::path::{Path, PathBuf};
+
+use anyhow::{Context, Result, bail};
+use serde::{Deserialize, Serialize};
+
+pub mod graph;
+pub mod plan;
+pub mod report;
+
+use plan::{Profile, ROWS, Row, Sources};
+
+/// Arguments of `vfield bench`.
+#[derive(Debug, clap::Args)]
+pub struct Args {
+    #[command(subcommand)]
+    pub command: BenchCommand,
+}
+
+/// The benchmarks.
+#[derive(Debug, clap::Subcommand)]
+pub enum BenchCommand {
+    /// The paper's Table 1 (PointPillars block): render the sets, train every row, learn the fields, attack,
+    /// evaluate, report. Resumable: a rerun does nothing twice.
+    Kitti(Box<KittiArgs>),
+    /// Write report.md, metrics.json and figures/ from the jobs a run folder holds (the shards' merge).
+    Report {
+        /// The run folder.
+        dir: PathBuf,
+    },
+}
+
+/// Arguments of `vfield bench kitti`.
+#[derive(Debug, clap::Args)]
+pub struct KittiArgs {
+    /// The run folder (created; a rerun continues it).
+    #[arg(long, default_value = "bench-kitti")]
+    pub out: PathBuf,
+    /// `smoke` (a plumbing check of every job, about a minute), `default` (the table on the 2-core machine's
+    /// scale: the learning check's recipe for every row) or `paper` (the kitti network and schedule, wgpu).
+    #[arg(long, default_value = "default")]
+    pub profile: String,
+    /// Repeat every row with seeds 0..K (mean and std in the report).
+    #[arg(long, default_value_t = 1)]
+    pub seeds: u64,
+    /// Rows, comma-separated (default: all): no-augm, no-obj-sampl, standard, l2, chamfer, generation, removal,
+    /// vfield, sn, vfield-sn, no-learn.
+    #[arg(long, value_delimiter = ',')]
+    pub rows: Option<Vec<String>>,
+    /// Independent jobs run side by side.
+    #[arg(long, default_value_t = 1)]
+    pub jobs: usize,
+    /// Run only shard `i/K` of the jobs (then `vfield bench report DIR`). Without it, Slurm array tasks
+    /// (`SLURM_ARRAY_TASK_ID` / `SLURM_ARRAY_TASK_COUNT`) and Kubernetes Indexed Jobs (`JOB_COMPLETION_INDEX`
+    /// with `--shard-count`) give the shard.
+    #[arg(long)]
+    pub shard: Option<String>,
+    /// The number of shards when the index comes from `JOB_COMPLETION_INDEX`.
+    #[arg(long)]
+    pub shard_count: Option<usize>,
+    /// How long a shard waits for a job of another shard it needs, seconds.
+    #[arg(long, default_value_t = 7 * 24 * 3600)]
+    pub wait_s: u64,
+    /// A KITTI root (with `training/` and `ImageSets/train.txt`, `val.txt`) in place of the KITTI-like set.
+    #[arg(long)]
+    pub kitti: Option<PathBuf>,
+    /// A Waymo KITTI-format root in place of the Waymo-like set.
+    #[arg(long)]
+    pub waymo: Option<PathBuf>,
+    /// A CrashD set in the KITTI layout (`training/label_2`, class-folder split files in `ImageSets/`) in place
+    /// of the CrashD-like set.
+    #[arg(long)]
+    pub crashd: Option<PathBuf>,
+    /// Backend of every step (default: the profile's).
+    #[arg(long)]
+    pub device: Option<String>,
+    /// Print the jobs and exit.
+    #[arg(long)]
+    pub dry_run: bool,
+    /// No progress bar.
+    #[arg(long)]
+    pub quiet: bool,
+}
+
+/// What a run folder is: the profile, seeds, rows and sources every shard of it must agree on (`bench.json`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Plan {
+    /// The profile's sizes.
+    pub profile: Profile,
+    /// Seeds 0..K.
+    pub seeds: u64,
+    /// Row ids.
+    pub row_ids: Vec<String>,
+    /// The datasets' sources.
+    pub sources: Sources,
+    /// The rows (from `row_ids`).
+    #[serde(skip)]
+    pub rows: Vec<Row>,
+}
+
+impl Plan {
+    fn resolve(mut self) -> Result<Self> {
+        self.rows = self.row_ids.iter().map(|r| plan::row(r)).collect::<Result<_>>()?;
+        Ok(self)
+    }
+
+    /// The plan of a run folder.
+    ///
+    /// # Errors
+    /// No `bench.json` there, or one that does not parse.
+    pub fn read(root: &Path) -> Result<Self> {
+        let path = root.join("bench.json");
+        let text = std::fs::read_to_string(&path)
+            .with_context(|| format!("reading {} (is it a `vfield bench kitti` folder?)", path.display()))?;
+        let p: Self = serde_json::from_str(&text).with_context(|| format!("parsing {}", path.display()))?;
+        p.resolve()
+    }
+}
+
+fn absolute(p: &Option<PathBuf>) -> Result<Option<PathBuf>> {
+    p.as_ref().map(|p| std::fs::canonicalize(p).with_context(|| format!("{}: no such folder", p.display()))).transpose()
+}
+
+pub fn run(a: &Args) -> Result<()> {
+    match &a.command {
+        BenchCommand::Kitti(k) => kitti(k),
+        BenchCommand::Report { dir } => {
+            let plan = Plan::read(dir)?;
+            let path = report::write(dir, &plan)?;
+            println!("report: {}", path.display());
+            Ok(())
+        }
+    }
+}
+
+fn kitti(a: &KittiArgs) -> Result<()> {
+    let mut profile = Profile::named(&a.profile)?;
+    if let Some(d) = &a.device {
+        profile.device.clone_from(d);
+    }
+    if a.seeds == 0 {
+        bail!("--seeds needs at least 1");
+    }
+    if a.jobs == 0 {
+        bail!("--jobs needs at least 1");
+    }
+    let row_ids: Vec<String> = match &a.rows {
+        Some(r) => r.clone(),
+        None => ROWS.iter().map(|r| r.id.to_string()).collect(),
+    };
+    let sources = Sources { kitti: absolute(&a.kitti)?, waymo: absolute(&a.waymo)?, crashd: absolute(&a.crashd)? };
+    let plan = Plan { profile, seeds: a.seeds, row_ids, sources, rows: Vec::new() }.resolve()?;
+    let jobs = plan::jobs(&plan.profile, &plan.sources, &plan.rows, plan.seeds)?;
+    let shard = super::learn::shard_from(a.shard.as_deref(), a.shard_count, &|k| std::env::var(k).ok())?;
+    let mine = graph::shard_of(&jobs, shard);
+    if a.dry_run {
+        let fps = graph::fingerprints(&jobs)?;
+        for j in &jobs {
+            let tag = if mine.contains(&j.name) { "" } else { " (another shard)" };
+            println!("{} {}{tag}  <- {}", fps[&j.name], j.name, j.deps.join(", "));
+        }
+        return Ok(());
+    }
+    std::fs::create_dir_all(&a.out).with_context(|| format!("creating {}", a.out.display()))?;
+    let root = std::fs::canonicalize(&a.out).with_context(|| format!("resolving {}", a.out.display()))?;
+    // Every shard of a run folder must run the same benchmark: the profile, seeds and sources are fixed by the
+    // first; the rows may grow (a later run adds rows and keeps what is done).
+    let plan_path = root.join("bench.json");
+    if plan_path.is_file() {
+        let old = Plan::read(&root)?;
+        if old.profile != plan.profile || old.seeds != plan.seeds || old.sources != plan.sources {
+            bail!(
+                "{} holds a benchmark with another profile, seed count or sources ({} profile, {} seeds); give \
+                 another --out",
+                root.display(),
+                old.profile.name,
+                old.seeds
+            );
+        }
+    }
+    let mut stored = plan.clone();
+    if let Ok(old) = Plan::read(&root) {
+        for r in old.row_ids {
+            if !stored.row_ids.contains(&r) {
+                stored.row_ids.push(r);
+            }
+        }
+        stored.row_ids.sort_by_key(|id| ROWS.iter().position(|r| r.id == id.as_str()));
+    }
+    crashd_io::write_atomic(&plan_path, serde_json::to_string_pretty(&stored)?.as_bytes())?;
+    let exe = std::env::current_exe().context("locating the vfield executable")?;
+    let opts = graph::RunOptions { exe, parallel: a.jobs, wait_s: a.wait_s, quiet: a.quiet };
+    let t = std::time::Instant::now();
+    let outcome = graph::run(&root, &jobs, &mine, &opts)?;
+    println!(
+        "{} jobs run, {} reused, {} failed, {} skipped in {:.0} s",
+        outcome.ran.len(),
+        outcome.reused.len(),
+        outcome.failed.len(),
+        outcome.skipped.len(),
+        t.elapsed().as_secs_f64()
+    );
+    if !outcome.failed.is_empty() {
+        for (j, e) in &outcome.failed {
+            eprintln!("failed: {j}: {e}");
+        }
+        bail!("{} job(s) failed; a rerun continues from what is done", outcome.failed.len());
+    }
+    if shard.is_some_and(|s| s.count > 1) {
+        println!("shard done; when every shard is, `vfield bench report {}` writes the report", root.display());
+        return Ok(());
+    }
+    let stored = stored.resolve()?;
+    let path = report::write(&root, &stored)?;
+    println!("report: {}", path.display());
+    Ok(())
+}

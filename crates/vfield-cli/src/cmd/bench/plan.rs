@@ -1,0 +1,814 @@
+//! The benchmark's plan: its profiles, its rows (the PointPillars block of the paper's Table 1 and the no-learn
+//! row), and the jobs that produce them, each a list of steps with its dependencies. Every path in a job is
+//! relative to the benchmark's folder (the jobs run there), so that a folder moved elsewhere keeps its work.
+
+use std::path::{Path, PathBuf};
+
+use anyhow::{Context, Result, bail};
+use serde::{Deserialize, Serialize};
+use vfield_detect::config::{AugmentStep, Config, SampleGroup};
+
+/// The sizes of one benchmark run.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Profile {
+    /// `smoke`, `default` or `paper`.
+    pub name: String,
+    /// The detector's built-in network profile (`tiny`, `small`, `kitti`).
+    pub network: String,
+    /// Training epochs of every row.
+    pub epochs: usize,
+    /// `vfield sim kitti --frames` (half train, half val).
+    pub kitti_frames: usize,
+    /// `vfield sim crashd --frames` (damaged scenes, each with its clean twin).
+    pub crashd_scenes: usize,
+    /// `vfield sim waymo --frames`.
+    pub waymo_frames: usize,
+    /// Objects GT sampling adds per scene (the standard augmentation).
+    pub sample_count: usize,
+    /// Field variants per group (N).
+    pub variants: usize,
+    /// Field-learning epochs.
+    pub learn_epochs: usize,
+    /// Proposal score threshold of the adversarial loss (the paper: 0.1; a tiny detector scores lower).
+    pub min_score: f64,
+    /// Optimisation steps of each sample-specific baseline example (their budget's default when absent).
+    pub baseline_iterations: Option<usize>,
+    /// Bootstrap resamples of every AP interval.
+    pub bootstrap: usize,
+    /// Backend of every step (`flex`, `wgpu`).
+    pub device: String,
+}
+
+/// The simulator seeds of the embedded sets: fixed, so that every run of a profile sees the same data.
+pub const SIM_SEEDS: [(&str, u64); 3] = [("kitti", 7), ("crashd", 11), ("waymo", 13)];
+
+impl Profile {
+    /// The profile of a name.
+    ///
+    /// # Errors
+    /// An unknown name.
+    pub fn named(name: &str) -> Result<Self> {
+        let p = match name {
+            // A plumbing check: every job and the report, in about a minute with the release binary.
+            "smoke" => Self {
+                name: name.into(),
+                network: "tiny".into(),
+                epochs: 2,
+                kitti_frames: 16,
+                crashd_scenes: 4,
+                waymo_frames: 4,
+                sample_count: 5,
+                variants: 2,
+                learn_epochs: 1,
+                min_score: 0.02,
+                baseline_iterations: Some(2),
+                bootstrap: 50,
+                device: "flex".into(),
+            },
+            // The learning check's data and schedule for every row (docs/BENCHMARKS.md: 61.7 3D AP R40 moderate
+            // for the standard row), the paper's G = 12 x N = 6 fields, and out-of-domain sets of about 375
+            // visible cars a group (docs/EVALUATION.md).
+            "default" => Self {
+                name: name.into(),
+                network: "small".into(),
+                epochs: 34,
+                kitti_frames: 600,
+                crashd_scenes: 600,
+                waymo_frames: 300,
+                sample_count: 10,
+                variants: 6,
+                learn_epochs: 5,
+                min_score: 0.1,
+                baseline_iterations: None,
+                bootstrap: 1000,
+                device: "flex".into(),
+            },
+            // The paper's network and schedule (OpenPCDet's KITTI PointPillars: 80 epochs), for a GPU machine.
+            "paper" => Self {
+                name: name.into(),
+                network: "kitti".into(),
+                epochs: 80,
+                kitti_frames: 2000,
+                crashd_scenes: 600,
+                waymo_frames: 400,
+                sample_count: 15,
+                variants: 6,
+                learn_epochs: 5,
+                min_score: 0.1,
+                baseline_iterations: None,
+                bootstrap: 1000,
+                device: "wgpu".into(),
+            },
+            other => bail!("unknown profile `{other}` (known: smoke, default, paper)"),
+        };
+        Ok(p)
+    }
+}
+
+/// One row of the table.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Row {
+    /// Its id (`--rows`, job names, metrics.json).
+    pub id: &'static str,
+    /// Its label in the report.
+    pub label: &'static str,
+    /// The paper's PointPillars numbers on real KITTI (Table 1; the no-learn row from Table 5): easy, mod., hard,
+    /// ASR, Waymo AP, CrashD normal clean / crash, rare clean / crash. `None`: not reported.
+    pub paper: [Option<f64>; 9],
+}
+
+const fn p(v: f64) -> Option<f64> {
+    Some(v)
+}
+
+/// The rows, in the table's order.
+pub const ROWS: [Row; 11] = [
+    Row {
+        id: "no-augm",
+        label: "no augm.",
+        paper: [p(70.00), p(61.88), p(56.23), None, p(30.68), p(1.79), p(0.93), p(3.92), p(2.33)],
+    },
+    Row {
+        id: "no-obj-sampl",
+        label: "no obj. sampl.",
+        paper: [p(83.83), p(74.14), p(68.30), None, p(37.85), p(50.36), p(36.44), p(28.70), p(20.02)],
+    },
+    Row {
+        id: "standard",
+        label: "PointPillars (standard)",
+        paper: [p(88.24), p(77.11), p(74.55), None, p(40.86), p(65.20), p(43.67), p(34.14), p(22.48)],
+    },
+    Row {
+        id: "l2",
+        label: "iter. grad. L2",
+        paper: [p(86.24), p(76.92), p(73.84), p(95.9), p(39.86), p(58.65), p(41.86), p(35.92), p(23.69)],
+    },
+    Row {
+        id: "chamfer",
+        label: "Chamfer att.",
+        paper: [p(87.15), p(77.05), p(74.07), p(99.8), p(40.54), p(56.84), p(39.56), p(36.29), p(24.73)],
+    },
+    Row {
+        id: "generation",
+        label: "advers. gener.",
+        paper: [p(86.12), p(76.39), p(73.18), p(91.6), p(40.55), p(57.75), p(38.03), p(35.73), p(24.18)],
+    },
+    Row {
+        id: "removal",
+        label: "advers. remov.",
+        paper: [p(86.51), p(76.85), p(74.04), p(86.1), p(40.32), p(66.52), p(48.88), p(41.42), p(28.10)],
+    },
+    Row {
+        id: "vfield",
+        label: "3D-VField",
+        paper: [p(87.05), p(77.13), p(75.55), p(63.4), p(44.61), p(67.95), p(52.87), p(43.40), p(30.37)],
+    },
+    Row {
+        id: "sn",
+        label: "SN dom. adapt.",
+        paper: [None, None, None, None, p(49.27), p(79.42), p(72.59), p(60.53), p(48.23)],
+    },
+    Row {
+        id: "vfield-sn",
+        label: "3D-VField + SN",
+        paper: [None, None, None, None, p(51.32), p(92.14), p(87.28), p(86.26), p(76.42)],
+    },
+    // Table 5's "no learn" (its mod., ASR, Waymo, normal clean and rare crash; the rest not reported).
+    Row {
+        id: "no-learn",
+        label: "unlearned ray fields (no-learn)",
+        paper: [None, p(76.36), None, p(10.1), p(41.62), p(62.94), None, None, p(21.75)],
+    },
+];
+
+/// The row of an id.
+///
+/// # Errors
+/// An unknown id, listing the known ones.
+pub fn row(id: &str) -> Result<Row> {
+    ROWS.iter().copied().find(|r| r.id == id).with_context(|| {
+        format!("unknown row `{id}` (known: {})", ROWS.iter().map(|r| r.id).collect::<Vec<_>>().join(", "))
+    })
+}
+
+/// The adversarial baselines: row id and `vfield attack --method`.
+pub const BASELINES: [&str; 4] = ["l2", "chamfer", "generation", "removal"];
+
+/// Table 5's field variants (no-learn / unleash / ray / full), whose ASRs the report lists.
+pub const TABLE5: [&str; 4] = ["no-learn", "unleash", "ray", "full"];
+
+/// One step of a job.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Step {
+    /// `vfield ARGS`, its output appended to the job's log; with `capture`, its stdout also written there.
+    Vfield { args: Vec<String>, capture: Option<PathBuf> },
+    /// Writes a detector configuration; with `sn_from`, the SN step of that `vfield stats sizes` output is
+    /// inserted at `sn_at` in its augmentation list when the step runs.
+    DetectorConfig { path: PathBuf, config: Box<Config>, sn_from: Option<PathBuf>, sn_at: usize },
+    /// Writes a text file.
+    Text { path: PathBuf, text: String },
+}
+
+/// One job: a directory `jobs/NAME/` with a done marker, steps, and the jobs it needs.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Job {
+    /// Its name (and directory).
+    pub name: String,
+    /// The jobs whose outputs it reads.
+    pub deps: Vec<String>,
+    /// What it runs, in order.
+    pub steps: Vec<Step>,
+    /// Its expected cost relative to the others (for the ETA and nothing else).
+    pub cost: f64,
+}
+
+/// Where the datasets of a run come from: rendered by jobs of the run, or folders the user gives.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
+pub struct Sources {
+    /// A real (or other) KITTI root in place of the KITTI-like set.
+    pub kitti: Option<PathBuf>,
+    /// A Waymo KITTI-format root in place of the Waymo-like set.
+    pub waymo: Option<PathBuf>,
+    /// A CrashD set in the KITTI layout (with the class-folder split files in `ImageSets/`) in place of the
+    /// CrashD-like set.
+    pub crashd: Option<PathBuf>,
+}
+
+/// The folder of a job.
+pub fn job_dir(name: &str) -> PathBuf {
+    Path::new("jobs").join(name)
+}
+
+fn s(p: &Path) -> String {
+    p.to_string_lossy().into_owned()
+}
+
+fn args(a: &[&str]) -> Vec<String> {
+    a.iter().map(|x| (*x).to_string()).collect()
+}
+
+/// The paths of the three datasets (relative to the run folder, or the user's absolute paths), the CrashD one
+/// being its KITTI layout, and the jobs that render those the user did not give.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Data {
+    pub kitti: PathBuf,
+    pub crashd: PathBuf,
+    pub waymo: PathBuf,
+    /// Job names the datasets need (for dependencies).
+    pub jobs: Vec<String>,
+}
+
+fn data_jobs(p: &Profile, src: &Sources, jobs: &mut Vec<Job>) -> Data {
+    let mut names = Vec::new();
+    let mut sim = |kind: &str, frames: usize, seed: u64, given: &Option<PathBuf>| -> (PathBuf, Option<String>) {
+        if let Some(g) = given {
+            return (g.clone(), None);
+        }
+        let name = format!("data-{kind}");
+        let out = job_dir(&name).join("ds");
+        jobs.push(Job {
+            name: name.clone(),
+            deps: Vec::new(),
+            steps: vec![Step::Vfield {
+                args: args(&[
+                    "sim",
+                    kind,
+                    "--frames",
+                    &frames.to_string(),
+                    "--seed",
+                    &seed.to_string(),
+                    "--out",
+                    &s(&out),
+                    "--quiet",
+                ]),
+                capture: None,
+            }],
+            cost: frames as f64 * 0.02,
+        });
+        (out, Some(name))
+    };
+    let seed = |k: &str| SIM_SEEDS.iter().find(|(n, _)| *n == k).map_or(0, |(_, s)| *s);
+    let (kitti, a) = sim("kitti", p.kitti_frames, seed("kitti"), &src.kitti);
+    let (crashd_root, b) = sim("crashd", p.crashd_scenes, seed("crashd"), &None);
+    let (waymo, c) = sim("waymo", p.waymo_frames, seed("waymo"), &src.waymo);
+    names.extend([a, b, c].into_iter().flatten());
+    let crashd = match &src.crashd {
+        Some(g) => {
+            // The rendered CrashD-like set is not needed then.
+            jobs.retain(|j| j.name != "data-crashd");
+            names.retain(|n| n != "data-crashd");
+            g.clone()
+        }
+        None => crashd_root.join("kitti"),
+    };
+    Data { kitti, crashd, waymo, jobs: names }
+}
+
+/// The standard augmentation of a profile (OpenPCDet's KITTI PointPillars list).
+fn standard_augment(p: &Profile) -> Vec<AugmentStep> {
+    vec![
+        AugmentStep::GtSampling {
+            groups: vec![SampleGroup { class_name: "Car".into(), count: p.sample_count, min_points: 5 }],
+            align_to_ground: true,
+        },
+        AugmentStep::WorldFlip { axes: vec!["x".into()] },
+        AugmentStep::WorldRotation { range_rad: [-std::f64::consts::FRAC_PI_4, std::f64::consts::FRAC_PI_4] },
+        AugmentStep::WorldScaling { range: [0.95, 1.05] },
+        AugmentStep::RangeFilter,
+        AugmentStep::PointShuffle,
+    ]
+}
+
+/// The bank a seed's 3D-VField rows train with, and the no-learn one.
+fn bank_path(seed: u64) -> PathBuf {
+    job_dir(&format!("bank-s{seed}")).join("bank.safetensors")
+}
+
+fn table5_bank(variant: &str, seed: u64) -> (String, PathBuf) {
+    if variant == "full" {
+        return (format!("bank-s{seed}"), bank_path(seed));
+    }
+    let name = format!("bank-{variant}-s{seed}");
+    let path = job_dir(&name).join("bank.safetensors");
+    (name, path)
+}
+
+fn learn_toml(p: &Profile, variant: &str, variants: usize, seed: u64) -> String {
+    format!(
+        "name = \"bench-{variant}-s{seed}\"\n[learn]\nvariant = \"{variant}\"\nvariants = {variants}\nepochs = {}\n\
+         seed = {seed}\nmin_score = {}\n",
+        if variant == "no-learn" { 1 } else { p.learn_epochs },
+        p.min_score
+    )
+}
+
+/// The run folder of a row's detector.
+pub fn run_dir(row: &str, seed: u64) -> PathBuf {
+    job_dir(&format!("train-{row}-s{seed}")).join("run")
+}
+
+/// All jobs of a benchmark, in an order where every job comes after the jobs it needs.
+///
+/// # Errors
+/// A built-in network profile that does not parse (a bug).
+pub fn jobs(p: &Profile, src: &Sources, rows: &[Row], seeds: u64) -> Result<Vec<Job>> {
+    let mut jobs = Vec::new();
+    let data = data_jobs(p, src, &mut jobs);
+    let with_sn = rows.iter().any(|r| r.id.contains("sn"));
+    let sn_file = job_dir("sn-delta").join("sn.toml");
+    if with_sn {
+        jobs.push(Job {
+            name: "sn-delta".into(),
+            deps: data.jobs.clone(),
+            steps: vec![Step::Vfield {
+                args: args(&["stats", "sizes", "--source", &s(&data.kitti), "--target", &s(&data.waymo)]),
+                capture: Some(sn_file.clone()),
+            }],
+            cost: 1.0,
+        });
+    }
+    let base = Config::builtin(&p.network).with_context(|| format!("the built-in `{}` profile", p.network))?;
+    let train_cost = (p.kitti_frames * p.epochs) as f64 * 0.05;
+    let needs_bank = rows.iter().any(|r| r.id.starts_with("vfield"));
+    for seed in 0..seeds {
+        // The standard row's detector: the one every field and every attack is learned against.
+        let mut row_ids: Vec<&str> = rows.iter().map(|r| r.id).collect();
+        if !row_ids.contains(&"standard") {
+            row_ids.insert(0, "standard");
+        }
+        let standard = run_dir("standard", seed);
+        let standard_job = format!("train-standard-s{seed}");
+        let device = p.device.as_str();
+        // Field banks: the 3D-VField bank in one shard job per variant (the unit `vfield learn --shard` splits),
+        // merged; Table 5's other variants (one variant each: their ASR, and the no-learn row's bank).
+        let mut bank_jobs = Vec::new();
+        let full = table5_bank("full", seed);
+        let cfg_path = job_dir(&full.0).join("learn.toml");
+        let mut shard_jobs = Vec::new();
+        for i in 0..p.variants {
+            let name = format!("fields-s{seed}-{i}of{}", p.variants);
+            shard_jobs.push(name.clone());
+            let cfg = job_dir(&name).join("learn.toml");
+            jobs.push(Job {
+                name: name.clone(),
+                deps: [data.jobs.clone(), vec![standard_job.clone()]].concat(),
+                steps: vec![
+                    Step::Text { path: cfg.clone(), text: learn_toml(p, "full", p.variants, seed) },
+                    Step::Vfield {
+                        args: args(&[
+                            "learn",
+                            "--run",
+                            &s(&standard),
+                            "--data",
+                            &s(&data.kitti),
+                            "--out",
+                            &s(&job_dir(&name).join("bank.safetensors")),
+                            "--config",
+                            &s(&cfg),
+                            "--shard",
+                            &format!("{i}/{}", p.variants),
+                            "--device",
+                            device,
+                            "--quiet",
+                        ]),
+                        capture: None,
+                    },
+                ],
+                cost: train_cost * 0.15,
+            });
+        }
+        let mut merge = args(&["bank", "merge", "--out", &s(&full.1)]);
+        for (i, n) in shard_jobs.iter().enumerate() {
+            merge.push(s(&job_dir(n).join(format!("bank.shard-{i}-of-{}.safetensors", p.variants))));
+        }
+        jobs.push(Job {
+            name: full.0.clone(),
+            deps: shard_jobs,
+            steps: vec![
+                Step::Text { path: cfg_path, text: learn_toml(p, "full", p.variants, seed) },
+                Step::Vfield { args: merge, capture: None },
+            ],
+            cost: 0.5,
+        });
+        bank_jobs.push(full.clone());
+        for variant in TABLE5.iter().filter(|v| **v != "full") {
+            let (name, path) = table5_bank(variant, seed);
+            let cfg = job_dir(&name).join("learn.toml");
+            jobs.push(Job {
+                name: name.clone(),
+                deps: [data.jobs.clone(), vec![standard_job.clone()]].concat(),
+                steps: vec![
+                    Step::Text { path: cfg.clone(), text: learn_toml(p, variant, 1, seed) },
+                    Step::Vfield {
+                        args: args(&[
+                            "learn",
+                            "--run",
+                            &s(&standard),
+                            "--data",
+                            &s(&data.kitti),
+                            "--out",
+                            &s(&path),
+                            "--config",
+                            &s(&cfg),
+                            "--device",
+                            device,
+                            "--quiet",
+                        ]),
+                        capture: None,
+                    },
+                ],
+                cost: if *variant == "no-learn" { 1.0 } else { train_cost * 0.15 },
+            });
+            bank_jobs.push((name, path));
+        }
+        // Training every row.
+        for id in &row_ids {
+            let name = format!("train-{id}-s{seed}");
+            let mut cfg = base.clone();
+            cfg.name = format!("bench-{id}-s{seed}");
+            cfg.train.epochs = p.epochs;
+            cfg.train.seed = seed;
+            let mut aug = standard_augment(p);
+            let mut deps = data.jobs.clone();
+            let mut sn_at = None;
+            match *id {
+                "no-augm" => aug.retain(|a| matches!(a, AugmentStep::RangeFilter | AugmentStep::PointShuffle)),
+                "no-obj-sampl" => aug.retain(|a| !matches!(a, AugmentStep::GtSampling { .. })),
+                "standard" => {}
+                "vfield" | "vfield-sn" | "no-learn" => {
+                    let (job, bank) = if *id == "no-learn" { table5_bank("no-learn", seed) } else { full.clone() };
+                    // A bank path relative to the run folder, where the training process runs.
+                    aug.insert(0, AugmentStep::Vfield { bank, fraction: None });
+                    deps.push(job);
+                    if *id == "vfield-sn" {
+                        sn_at = Some(1);
+                    }
+                }
+                "sn" => sn_at = Some(0),
+                method if BASELINES.contains(&method) => {
+                    aug.insert(
+                        0,
+                        AugmentStep::Adversarial {
+                            method: method.to_string(),
+                            detector: standard.clone(),
+                            cache: job_dir(&name).join("examples"),
+                            fraction: None,
+                            iterations: p.baseline_iterations,
+                        },
+                    );
+                    deps.push(standard_job.clone());
+                }
+                other => bail!("no recipe for row `{other}`"),
+            }
+            if sn_at.is_some() {
+                deps.push("sn-delta".into());
+            }
+            cfg.augment = aug;
+            let config_path = job_dir(&name).join("config.toml");
+            let mut train = args(&[
+                "train",
+                "--config",
+                &s(&config_path),
+                "--data",
+                &s(&data.kitti),
+                "--out",
+                &s(&run_dir(id, seed)),
+                "--resume",
+                "--quiet",
+                "--device",
+                device,
+            ]);
+            if src.kitti.is_some() {
+                train.push("--allow-unlabelled".into());
+            }
+            jobs.push(Job {
+                name,
+                deps,
+                steps: vec![
+                    Step::DetectorConfig {
+                        path: config_path,
+                        config: Box::new(cfg),
+                        sn_from: sn_at.map(|_| sn_file.clone()),
+                        sn_at: sn_at.unwrap_or(0),
+                    },
+                    Step::Vfield { args: train, capture: None },
+                ],
+                cost: train_cost * if BASELINES.contains(id) { 1.3 } else { 1.0 },
+            });
+        }
+        // Evaluating every row on the three domains.
+        for id in &row_ids {
+            if !rows.iter().any(|r| r.id == *id) {
+                continue;
+            }
+            let name = format!("eval-{id}-s{seed}");
+            let dir = job_dir(&name);
+            let run = run_dir(id, seed);
+            let boot = p.bootstrap.to_string();
+            let predict = |data: &Path, split: &str, out: &str, transfer: bool| {
+                let mut a = args(&[
+                    "predict",
+                    "--run",
+                    &s(&run),
+                    "--data",
+                    &s(data),
+                    "--split",
+                    split,
+                    "--out",
+                    &s(&dir.join(out)),
+                    "--device",
+                    device,
+                ]);
+                if transfer {
+                    a.push("--transfer".into());
+                }
+                Step::Vfield { args: a, capture: None }
+            };
+            let eval = |gt: PathBuf, pred: &str, extra: &[&str], json: &str| {
+                let mut a = args(&[
+                    "eval",
+                    "--gt",
+                    &s(&gt),
+                    "--pred",
+                    &s(&dir.join(pred)),
+                    "--classes",
+                    "Car",
+                    "--bootstrap",
+                    &boot,
+                    "--json",
+                    &s(&dir.join(json)),
+                    "--quiet",
+                ]);
+                a.extend(extra.iter().map(|x| (*x).to_string()));
+                Step::Vfield { args: a, capture: None }
+            };
+            let kitti_split = data.kitti.join("ImageSets/val.txt");
+            let crashd_sets = data.crashd.join("ImageSets");
+            let groups_json = s(&dir.join("crashd_groups.json"));
+            let plots = s(&dir.join("pr"));
+            jobs.push(Job {
+                name: name.clone(),
+                deps: [data.jobs.clone(), vec![format!("train-{id}-s{seed}")]].concat(),
+                steps: vec![
+                    predict(&data.kitti, "val", "pred_kitti", false),
+                    eval(
+                        data.kitti.join("training/label_2"),
+                        "pred_kitti",
+                        &["--split", &s(&kitti_split), "--plots", &plots],
+                        "kitti.json",
+                    ),
+                    predict(&data.crashd, "", "pred_crashd", false),
+                    eval(
+                        data.crashd.join("training/label_2"),
+                        "pred_crashd",
+                        &["--no-2d", "--crashd-splits", &s(&crashd_sets), "--groups-json", &groups_json],
+                        "crashd.json",
+                    ),
+                    predict(&data.waymo, "", "pred_waymo", true),
+                    eval(
+                        data.waymo.join("training/label_0"),
+                        "pred_waymo",
+                        &["--no-2d", "--transfer", "--iou", "Car=0.5"],
+                        "waymo.json",
+                    ),
+                ],
+                cost: (p.kitti_frames / 2 + p.crashd_scenes * 2 + p.waymo_frames) as f64 * 0.02 + 2.0,
+            });
+        }
+        // The ASR column (each adversarial method against the standard detector on the val split, the baselines
+        // learned on it as the paper's were) and Table 5 (the four field variants).
+        let mut attacks: Vec<(String, Vec<String>, Vec<String>)> = Vec::new();
+        for method in BASELINES.iter().filter(|m| rows.iter().any(|r| r.id == **m)) {
+            let mut a = vec!["--method".to_string(), (*method).to_string()];
+            if let Some(it) = p.baseline_iterations {
+                a.extend(["--iterations".to_string(), it.to_string()]);
+            }
+            attacks.push(((*method).to_string(), a, vec![standard_job.clone()]));
+        }
+        if needs_bank || rows.iter().any(|r| r.id == "no-learn") {
+            for (variant, (job, bank)) in TABLE5.iter().zip(&bank_jobs_in_table5_order(&bank_jobs)) {
+                attacks.push((
+                    format!("field-{variant}"),
+                    vec!["--bank".to_string(), s(bank)],
+                    vec![standard_job.clone(), job.clone()],
+                ));
+            }
+        }
+        for (what, extra, deps) in attacks {
+            let name = format!("asr-{what}-s{seed}");
+            let out = job_dir(&name).join("attack");
+            let mut a = args(&[
+                "attack",
+                "--run",
+                &s(&standard),
+                "--data",
+                &s(&data.kitti),
+                "--split",
+                "val",
+                "--out",
+                &s(&out),
+                "--seed",
+                &seed.to_string(),
+                "--device",
+                device,
+            ]);
+            a.extend(extra);
+            let cost = if what.starts_with("field") { 1.0 } else { train_cost * 0.2 };
+            jobs.push(Job {
+                name,
+                deps: [data.jobs.clone(), deps].concat(),
+                steps: vec![Step::Vfield { args: a, capture: None }],
+                cost,
+            });
+        }
+        // The figure of a car under a learned field.
+        if needs_bank {
+            let name = format!("figure-field-s{seed}");
+            let dir = job_dir(&name);
+            jobs.push(Job {
+                name: name.clone(),
+                deps: [data.jobs.clone(), vec![full.0.clone()]].concat(),
+                steps: vec![Step::Vfield {
+                    args: args(&[
+                        "render",
+                        "field",
+                        "--bank",
+                        &s(&full.1),
+                        "--data",
+                        &s(&data.kitti),
+                        "--out",
+                        &s(&dir.join("field.png")),
+                    ]),
+                    capture: None,
+                }],
+                cost: 0.5,
+            });
+        }
+    }
+    // Only the jobs something needs: the banks and attacks of rows not asked for are dropped.
+    prune(&mut jobs);
+    topological(jobs)
+}
+
+/// The jobs in an order where each comes after those it needs, otherwise in the order given (stable).
+fn topological(mut rest: Vec<Job>) -> Result<Vec<Job>> {
+    let mut out: Vec<Job> = Vec::with_capacity(rest.len());
+    let mut placed = std::collections::BTreeSet::new();
+    while !rest.is_empty() {
+        let i = rest
+            .iter()
+            .position(|j| j.deps.iter().all(|d| placed.contains(d)))
+            .with_context(|| format!("job `{}` needs a job that is not planned (or a cycle)", rest[0].name))?;
+        let j = rest.remove(i);
+        placed.insert(j.name.clone());
+        out.push(j);
+    }
+    Ok(out)
+}
+
+fn bank_jobs_in_table5_order(banks: &[(String, PathBuf)]) -> Vec<(String, PathBuf)> {
+    // `banks` holds full first, then the others in TABLE5 order without full.
+    let mut out = Vec::new();
+    for v in TABLE5 {
+        let want = if v == "full" { "bank-s".to_string() } else { format!("bank-{v}-s") };
+        if let Some(b) = banks.iter().find(|(n, _)| n.starts_with(&want)) {
+            out.push(b.clone());
+        }
+    }
+    out
+}
+
+/// Drops the jobs nothing needs: banks and datasets that no evaluation, attack, figure or training run of the asked
+/// rows reads (training runs exist only for the asked rows and the standard one, which the fields and attacks are
+/// learned against).
+fn prune(jobs: &mut Vec<Job>) {
+    let wanted = |j: &Job| {
+        j.name.starts_with("eval-")
+            || j.name.starts_with("asr-")
+            || j.name.starts_with("figure-")
+            || j.name.starts_with("train-")
+    };
+    let mut keep: std::collections::BTreeSet<String> =
+        jobs.iter().filter(|j| wanted(j)).map(|j| j.name.clone()).collect();
+    // Everything the kept jobs need, transitively (jobs are in dependency order, so one backward pass suffices).
+    for j in jobs.iter().rev() {
+        if keep.contains(&j.name) {
+            keep.extend(j.deps.iter().cloned());
+        }
+    }
+    jobs.retain(|j| keep.contains(&j.name));
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn names(rows: &[&str], seeds: u64, src: &Sources) -> Vec<String> {
+        let p = Profile::named("smoke").unwrap();
+        let rows: Vec<Row> = rows.iter().map(|r| row(r).unwrap()).collect();
+        jobs(&p, src, &rows, seeds).unwrap().into_iter().map(|j| j.name).collect()
+    }
+
+    #[test]
+    fn the_jobs_are_what_the_rows_need_and_in_dependency_order() {
+        let all: Vec<&str> = ROWS.iter().map(|r| r.id).collect();
+        let p = Profile::named("smoke").unwrap();
+        let rows: Vec<Row> = ROWS.to_vec();
+        let js = jobs(&p, &Sources::default(), &rows, 2).unwrap();
+        for (i, j) in js.iter().enumerate() {
+            for d in &j.deps {
+                assert!(js[..i].iter().any(|x| &x.name == d), "{} needs {d}, not before it", j.name);
+            }
+        }
+        let n = names(&all, 2, &Sources::default());
+        for seed in 0..2 {
+            for r in &all {
+                assert!(n.contains(&format!("train-{r}-s{seed}")) && n.contains(&format!("eval-{r}-s{seed}")));
+            }
+            assert!(n.contains(&format!("bank-s{seed}")) && n.contains(&format!("fields-s{seed}-1of2")));
+        }
+        // Only the standard row: no field, no SN, no attack.
+        let std = names(&["standard"], 1, &Sources::default());
+        assert_eq!(std, ["data-kitti", "data-crashd", "data-waymo", "train-standard-s0", "eval-standard-s0"]);
+        // SN needs the size statistics; a baseline its own attack.
+        let sn = names(&["sn", "l2"], 1, &Sources::default());
+        assert!(sn.contains(&"sn-delta".to_string()) && sn.contains(&"asr-l2-s0".to_string()));
+        assert!(!sn.iter().any(|j| j.starts_with("bank")), "{sn:?}");
+        // Real data replaces the rendered sets.
+        let real = Sources { kitti: Some("/data/kitti".into()), waymo: None, crashd: Some("/data/crashd".into()) };
+        let r = names(&["standard"], 1, &real);
+        assert_eq!(r, ["data-waymo", "train-standard-s0", "eval-standard-s0"]);
+        assert!(row("nope").is_err() && Profile::named("huge").is_err());
+    }
+
+    #[test]
+    fn each_row_trains_with_its_augmentation() {
+        let p = Profile::named("smoke").unwrap();
+        let js = jobs(&p, &Sources::default(), &ROWS, 1).unwrap();
+        let cfg = |row: &str| {
+            let j = js.iter().find(|j| j.name == format!("train-{row}-s0")).unwrap();
+            match &j.steps[0] {
+                Step::DetectorConfig { config, sn_from, sn_at, .. } => ((**config).clone(), sn_from.clone(), *sn_at),
+                other => panic!("{other:?}"),
+            }
+        };
+        let kinds = |row: &str| -> Vec<String> {
+            cfg(row).0.augment.iter().map(|a| format!("{a:?}").split([' ', '{']).next().unwrap().to_string()).collect()
+        };
+        assert_eq!(kinds("no-augm"), ["RangeFilter", "PointShuffle"]);
+        assert!(!kinds("no-obj-sampl").contains(&"GtSampling".to_string()));
+        assert_eq!(kinds("standard")[0], "GtSampling");
+        assert_eq!(kinds("vfield")[0], "Vfield");
+        assert_eq!(kinds("l2")[0], "Adversarial");
+        let (c, sn, at) = cfg("vfield-sn");
+        assert_eq!((sn.is_some(), at, c.train.seed, c.train.epochs), (true, 1, 0, p.epochs));
+        assert!(cfg("standard").1.is_none());
+        // The no-learn row trains with the no-learn bank, 3D-VField with the learned one.
+        let bank = |row: &str| match &cfg(row).0.augment[0] {
+            AugmentStep::Vfield { bank, .. } => bank.clone(),
+            other => panic!("{other:?}"),
+        };
+        assert_eq!(bank("vfield"), bank_path(0));
+        assert_ne!(bank("no-learn"), bank_path(0));
+    }
+}

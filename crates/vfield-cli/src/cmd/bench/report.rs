@@ -1,0 +1,502 @@
+//! The benchmark's report, from what the jobs wrote: `metrics.json` (one flat record per number), `report.md`
+//! (shaped like the paper's Table 1, the paper's numbers beside ours, Table 5's ASRs, the domain gap, the CrashD
+//! breakdown with TP / FP / FN) and `figures/` (out-of-domain AP per row with error bars, a car under a learned
+//! field, PR curves). It reads only files, so `vfield bench report DIR` merges what the shards of a run wrote.
+
+use std::collections::BTreeMap;
+use std::fmt::Write as _;
+use std::path::{Path, PathBuf};
+
+use anyhow::{Context, Result};
+use serde::Serialize;
+use serde_json::Value;
+
+use super::Plan;
+use super::plan::{ROWS, Row, TABLE5, job_dir};
+
+/// One number of the report.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct Record {
+    /// Training row.
+    pub row: String,
+    /// Seed of the row's training (and of the fields it used).
+    pub seed: u64,
+    /// `kitti`, `crashd`, `waymo`.
+    pub domain: String,
+    /// A CrashD group (`normal/clean`, `rare/linear/hard/crash`), else empty.
+    pub group: String,
+    /// Class.
+    pub class: String,
+    /// `3d`, `bev`, `2d`, `aos`, `asr`, or `train_loss` (the last epoch's loss, in `ap_r40`).
+    pub metric: String,
+    /// IoU threshold (0 for the ASR).
+    pub iou: f64,
+    /// Difficulty (`moderate`, `visible`...), empty for the ASR.
+    pub difficulty: String,
+    /// AP R40 (the ASR for `asr`), percent.
+    pub ap_r40: f64,
+    /// AP R11 (`null` for the ASR).
+    pub ap_r11: Option<f64>,
+    /// Ground truth counted.
+    pub num_gt: Option<u64>,
+    /// The bootstrap interval of the AP R40 over frames, when computed.
+    pub ci: Option<[f64; 2]>,
+    /// TP / FP / FN at the class's IoU (CrashD groups).
+    pub counts: Option<[u64; 3]>,
+}
+
+/// The columns of Table 1: label, domain, group, metric, IoU, difficulty.
+const COLUMNS: [(&str, &str, &str, &str, f64, &str); 9] = [
+    ("easy", "kitti", "", "3d", 0.7, "easy"),
+    ("mod.", "kitti", "", "3d", 0.7, "moderate"),
+    ("hard", "kitti", "", "3d", 0.7, "hard"),
+    ("ASR", "kitti", "", "asr", 0.0, ""),
+    ("Waymo", "waymo", "", "3d", 0.5, "visible"),
+    ("n. clean", "crashd", "normal/clean", "3d", 0.7, "visible"),
+    ("n. crash", "crashd", "normal/crash", "3d", 0.7, "visible"),
+    ("r. clean", "crashd", "rare/clean", "3d", 0.7, "visible"),
+    ("r. crash", "crashd", "rare/crash", "3d", 0.7, "visible"),
+];
+
+fn read_json(path: &Path) -> Result<Value> {
+    let text = std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
+    serde_json::from_str(&text).with_context(|| format!("parsing {}", path.display()))
+}
+
+fn f(v: &Value) -> f64 {
+    v.as_f64().unwrap_or(f64::NAN)
+}
+
+fn key(v: &Value) -> (String, String, String) {
+    let s = |k: &str| v[k].as_str().unwrap_or_default().to_string();
+    (s("class"), s("metric"), s("difficulty"))
+}
+
+/// The records of one `vfield eval --json` (with `--bootstrap`): its metric rows with their intervals.
+fn eval_records(v: &Value, row: &str, seed: u64, domain: &str, group: &str, boot: Option<&Value>) -> Vec<Record> {
+    let intervals: BTreeMap<(String, String, String), [f64; 2]> = boot
+        .and_then(Value::as_array)
+        .map(|a| a.iter().map(|r| (key(r), [f(&r["ap_r40_ci"]["lo"]), f(&r["ap_r40_ci"]["hi"])])).collect())
+        .unwrap_or_default();
+    v["metrics"]
+        .as_array()
+        .map(|rows| {
+            rows.iter()
+                .map(|m| {
+                    let k = key(m);
+                    Record {
+                        row: row.into(),
+                        seed,
+                        domain: domain.into(),
+                        group: group.into(),
+                        class: k.0.clone(),
+                        metric: k.1.clone(),
+                        iou: f(&m["iou"]),
+                        difficulty: k.2.clone(),
+                        ap_r40: f(&m["ap_r40"]),
+                        ap_r11: Some(f(&m["ap_r11"])),
+                        num_gt: m["num_gt"].as_u64(),
+                        ci: intervals.get(&k).copied(),
+                        counts: None,
+                    }
+                })
+                .collect()
+        })
+        .unwrap_or_default()
+}
+
+/// Every record the done jobs of a run folder hold.
+///
+/// # Errors
+/// A job marked done whose outputs do not parse.
+pub fn collect(root: &Path, plan: &Plan) -> Result<Vec<Record>> {
+    let mut out = Vec::new();
+    let done = |name: &str| root.join(job_dir(name)).join("done.json").is_file();
+    for seed in 0..plan.seeds {
+        for r in &plan.rows {
+            let name = format!("eval-{}-s{seed}", r.id);
+            if !done(&name) {
+                continue;
+            }
+            let dir = root.join(job_dir(&name));
+            for domain in ["kitti", "waymo"] {
+                let v = read_json(&dir.join(format!("{domain}.json")))?;
+                let boot = v["bootstrap"]["sets"].get(0);
+                out.extend(eval_records(&v, r.id, seed, domain, "", boot));
+            }
+            let groups = read_json(&dir.join("crashd_groups.json"))?;
+            if let Some(g) = groups.as_object() {
+                for (group, v) in g {
+                    let mut recs = eval_records(v, r.id, seed, "crashd", group, v.get("bootstrap"));
+                    for c in v["counts"].as_array().into_iter().flatten() {
+                        let counts = [c["tp"].as_u64(), c["fp"].as_u64(), c["fn_"].as_u64()];
+                        if let [Some(tp), Some(fp), Some(fn_)] = counts {
+                            for rec in recs.iter_mut().filter(|x| {
+                                x.metric == c["metric"].as_str().unwrap_or_default()
+                                    && x.difficulty == c["difficulty"].as_str().unwrap_or_default()
+                                    && x.class == c["class"].as_str().unwrap_or_default()
+                            }) {
+                                rec.counts = Some([tp, fp, fn_]);
+                            }
+                        }
+                    }
+                    out.extend(recs);
+                }
+            }
+        }
+        // The last epoch's training loss of every row: a number the smoke profile's few epochs already move.
+        for r in &plan.rows {
+            let job = format!("train-{}-s{seed}", r.id);
+            if !done(&job) {
+                continue;
+            }
+            let v = read_json(&root.join(super::plan::run_dir(r.id, seed)).join("metrics.json"))?;
+            if let Some(last) = v.as_array().and_then(|a| a.last()) {
+                out.push(Record {
+                    row: r.id.into(),
+                    seed,
+                    domain: "kitti".into(),
+                    group: String::new(),
+                    class: String::new(),
+                    metric: "train_loss".into(),
+                    iou: 0.0,
+                    difficulty: String::new(),
+                    ap_r40: f(&last["loss"]),
+                    ap_r11: None,
+                    num_gt: None,
+                    ci: None,
+                    counts: None,
+                });
+            }
+        }
+        let mut asr = |row: &str, job: String| -> Result<()> {
+            if !done(&job) {
+                return Ok(());
+            }
+            let v = read_json(&root.join(job_dir(&job)).join("attack/attack.json"))?;
+            out.push(Record {
+                row: row.into(),
+                seed,
+                domain: "kitti".into(),
+                group: String::new(),
+                class: "Car".into(),
+                metric: "asr".into(),
+                iou: 0.7,
+                difficulty: String::new(),
+                ap_r40: f(&v["asr_percent"]),
+                ap_r11: None,
+                num_gt: v["found_clean"].as_u64(),
+                ci: None,
+                counts: None,
+            });
+            Ok(())
+        };
+        for r in &plan.rows {
+            match r.id {
+                id if super::plan::BASELINES.contains(&id) => asr(id, format!("asr-{id}-s{seed}"))?,
+                "vfield" => asr("vfield", format!("asr-field-full-s{seed}"))?,
+                "no-learn" => asr("no-learn", format!("asr-field-no-learn-s{seed}"))?,
+                _ => {}
+            }
+        }
+        for v in TABLE5 {
+            asr(&format!("table5:{v}"), format!("asr-field-{v}-s{seed}"))?;
+        }
+    }
+    Ok(out)
+}
+
+/// Mean and sample standard deviation (0 for one value).
+fn mean_std(v: &[f64]) -> (f64, f64) {
+    let n = v.len() as f64;
+    let m = v.iter().sum::<f64>() / n;
+    let var = if v.len() > 1 { v.iter().map(|x| (x - m).powi(2)).sum::<f64>() / (n - 1.0) } else { 0.0 };
+    (m, var.sqrt())
+}
+
+/// The values of one cell over seeds, and the intervals when there is one seed.
+fn cell<'a>(recs: &'a [Record], row: &str, col: &(&str, &str, &str, &str, f64, &str)) -> Vec<&'a Record> {
+    recs.iter()
+        .filter(|r| {
+            r.row == row
+                && r.domain == col.1
+                && r.group == col.2
+                && r.metric == col.3
+                && (r.metric == "asr" || ((r.iou - col.4).abs() < 1e-9 && r.difficulty == col.5))
+                && r.class == "Car"
+        })
+        .collect()
+}
+
+/// A cell's summary: (mean, spread) where the spread is the std over seeds (K >= 2) or half the bootstrap
+/// interval's width (one seed), and its text.
+fn summary(c: &[&Record]) -> Option<(f64, f64, String)> {
+    if c.is_empty() {
+        return None;
+    }
+    let vals: Vec<f64> = c.iter().map(|r| r.ap_r40).collect();
+    let (m, sd) = mean_std(&vals);
+    if c.len() == 1 {
+        let r = c[0];
+        return Some(match r.ci {
+            Some([lo, hi]) => (m, 0.5 * (hi - lo), format!("{m:.2} [{lo:.1}, {hi:.1}]")),
+            None => (m, 0.0, format!("{m:.2}")),
+        });
+    }
+    Some((m, sd, format!("{m:.2} ± {sd:.2}")))
+}
+
+fn label_of(id: &str) -> &'static str {
+    ROWS.iter().find(|r| r.id == id).map_or("?", |r| r.label)
+}
+
+/// The report's Markdown.
+pub fn markdown(plan: &Plan, recs: &[Record], figures: &[(String, PathBuf)]) -> String {
+    let mut md = String::new();
+    let p = &plan.profile;
+    let _ = writeln!(md, "# vfield bench kitti: {} profile\n", p.name);
+    let _ = writeln!(
+        md,
+        "{} seed(s); detector network `{}`, {} epochs per row; fields G = 12 x N = {}, {} learning epochs; {} bootstrap \
+         resamples per interval. Car 3D AP R40 (R11 in metrics.json), percent.\n",
+        plan.seeds, p.network, p.epochs, p.variants, p.learn_epochs, p.bootstrap
+    );
+    let source = |given: &Option<PathBuf>, sim: String| given.as_ref().map_or(sim, |g| format!("`{}`", g.display()));
+    let seed = |k: &str| super::plan::SIM_SEEDS.iter().find(|(n, _)| *n == k).map_or(0, |(_, s)| *s);
+    let _ = writeln!(md, "**Sources of the columns:**\n");
+    let _ = writeln!(
+        md,
+        "- KITTI columns (easy / mod. / hard, ASR): {} (val split; IoU 0.7, the devkit's difficulties)",
+        source(
+            &plan.sources.kitti,
+            format!("KITTI-like, `vfield sim kitti --frames {} --seed {}`", p.kitti_frames, seed("kitti"))
+        )
+    );
+    let _ = writeln!(
+        md,
+        "- Waymo: {} (the transfer transform: crop x in [0, 70] m, |y| <= 40 m, lowered 1.6 m; IoU 0.5, `visible`)",
+        source(
+            &plan.sources.waymo,
+            format!("Waymo-like, `vfield sim waymo --frames {} --seed {}`", p.waymo_frames, seed("waymo"))
+        )
+    );
+    let _ = writeln!(
+        md,
+        "- CrashD: {} (IoU 0.7, `visible`: docs/EVALUATION.md's out-of-domain protocol)\n",
+        source(
+            &plan.sources.crashd,
+            format!("CrashD-like, `vfield sim crashd --frames {} --seed {}`", p.crashd_scenes, seed("crashd"))
+        )
+    );
+    let spread_note = if plan.seeds > 1 {
+        format!(
+            "mean ± std over {} seeds; **bold**: differs from the standard row by more than twice the larger of the \
+             two stds",
+            plan.seeds
+        )
+    } else {
+        "one seed: the value with its 95 % bootstrap interval over frames (differences between rows need `--seeds \
+         K`, K >= 2, to be called)"
+            .to_string()
+    };
+    let _ = writeln!(md, "## Table 1 (PointPillars block), ours\n\n{spread_note}.\n");
+    let header = |md: &mut String| {
+        md.push_str("| method |");
+        for c in &COLUMNS {
+            let _ = write!(md, " {} |", c.0);
+        }
+        md.push_str("\n|---|");
+        md.push_str(&"---:|".repeat(COLUMNS.len()));
+        md.push('\n');
+    };
+    header(&mut md);
+    for r in &plan.rows {
+        let _ = write!(md, "| {} |", r.label);
+        for c in &COLUMNS {
+            let here = summary(&cell(recs, r.id, c));
+            let base = summary(&cell(recs, "standard", c));
+            let text = match (&here, &base) {
+                (Some((m, sd, t)), Some((bm, bsd, _))) if plan.seeds > 1 && r.id != "standard" => {
+                    if (m - bm).abs() > 2.0 * sd.max(*bsd) && sd.max(*bsd) > 0.0 {
+                        format!("**{t}**")
+                    } else {
+                        t.clone()
+                    }
+                }
+                (Some((_, _, t)), _) => t.clone(),
+                (None, _) => "-".to_string(),
+            };
+            let _ = write!(md, " {text} |");
+        }
+        md.push('\n');
+    }
+    let _ = writeln!(
+        md,
+        "\nASR: the share of the standard detector's val cars found on clean input (3D IoU > 0.7, score > 0.1) that \
+         it misses after the row's attack: the baselines learned on the val split itself (sample-specific, as the \
+         paper's `*`), the fields on the train split.\n"
+    );
+    let _ = writeln!(md, "## Table 1 (PointPillars block), the paper's: real KITTI, Waymo and CrashD\n");
+    header(&mut md);
+    for r in &plan.rows {
+        let _ = write!(md, "| {} |", r.label);
+        for v in r.paper {
+            let _ = write!(md, " {} |", v.map_or("-".to_string(), |x| format!("{x:.2}")));
+        }
+        md.push('\n');
+    }
+    md.push_str("\nThe no-learn row's figures are Table 5's \"no learn\" (it reports mod., ASR, Waymo, normal clean and rare crash).\n\n");
+
+    // The domain gap of the standard detector.
+    let _ = writeln!(md, "## The domain gap of the standard detector\n");
+    md.push_str("| set | Car 3D AP R40 | vs KITTI mod. |\n|---|---:|---:|\n");
+    let base = summary(&cell(recs, "standard", &COLUMNS[1]));
+    for (i, c) in COLUMNS.iter().enumerate().filter(|(i, _)| [1usize, 4, 5, 6, 7, 8].contains(i)) {
+        if let Some((m, _, t)) = summary(&cell(recs, "standard", c)) {
+            let gap = match (&base, i) {
+                (_, 1) => "-".to_string(),
+                (Some((b, _, _)), _) => format!("{:+.2}", m - b),
+                (None, _) => "-".to_string(),
+            };
+            let _ = writeln!(md, "| {} | {t} | {gap} |", if i == 1 { "KITTI mod." } else { c.0 });
+        }
+    }
+    md.push('\n');
+
+    // Table 5.
+    let _ = writeln!(md, "## Table 5: ASR of the field variants against the standard detector\n");
+    md.push_str("| variant | ours | the paper's |\n|---|---:|---:|\n");
+    for (v, paper) in TABLE5.iter().zip([10.1, 97.7, 59.5, 63.4]) {
+        let vals: Vec<f64> = recs.iter().filter(|r| r.row == format!("table5:{v}")).map(|r| r.ap_r40).collect();
+        let ours = match vals.len() {
+            0 => "-".to_string(),
+            1 => format!("{:.1}", vals[0]),
+            _ => {
+                let (m, sd) = mean_std(&vals);
+                format!("{m:.1} ± {sd:.1}")
+            }
+        };
+        let _ = writeln!(md, "| {v} | {ours} | {paper:.1} |");
+    }
+    md.push('\n');
+
+    // CrashD breakdown.
+    let _ = writeln!(
+        md,
+        "## CrashD breakdown (supp. Table 11): Car 3D AP R40, `visible`, and TP / FP / FN at IoU 0.7 (seed 0)\n"
+    );
+    let mut groups: Vec<&str> =
+        recs.iter().filter(|r| r.domain == "crashd" && r.seed == 0).map(|r| r.group.as_str()).collect();
+    groups.sort_unstable();
+    groups.dedup();
+    let shown: Vec<&Row> = plan.rows.iter().filter(|r| ["standard", "vfield", "no-learn"].contains(&r.id)).collect();
+    md.push_str("| group |");
+    for r in &shown {
+        let _ = write!(md, " {} AP | TP / FP / FN |", r.label);
+    }
+    md.push_str("\n|---|");
+    md.push_str(&"---:|---:|".repeat(shown.len()));
+    md.push('\n');
+    for g in &groups {
+        let _ = write!(md, "| {g} |");
+        for r in &shown {
+            let rec = recs.iter().find(|x| {
+                x.row == r.id
+                    && x.seed == 0
+                    && x.domain == "crashd"
+                    && x.group == *g
+                    && x.metric == "3d"
+                    && x.difficulty == "visible"
+            });
+            match rec {
+                Some(x) => {
+                    let c = x.counts.map_or("-".to_string(), |[tp, fp, fn_]| format!("{tp} / {fp} / {fn_}"));
+                    let _ = write!(md, " {:.2} | {c} |", x.ap_r40);
+                }
+                None => md.push_str(" - | - |"),
+            }
+        }
+        md.push('\n');
+    }
+    md.push_str("\nEvery row, seed and group is in metrics.json.\n\n");
+    if !figures.is_empty() {
+        md.push_str("## Figures\n\n");
+        for (caption, path) in figures {
+            let _ = writeln!(md, "**{caption}**\n\n![{caption}]({})\n", path.display());
+        }
+    }
+    md
+}
+
+/// The out-of-domain AP per row with error bars (std over seeds, or the bootstrap interval for one seed).
+fn ood_figure(plan: &Plan, recs: &[Record], path: &Path) -> Result<()> {
+    let cols: Vec<_> = COLUMNS.iter().filter(|c| c.3 != "asr").collect();
+    let groups: Vec<String> =
+        cols.iter().map(|c| if c.1 == "kitti" { format!("KITTI {}", c.0) } else { c.0.to_string() }).collect();
+    let series: Vec<String> = plan.rows.iter().map(|r| r.label.to_string()).collect();
+    let bars: Vec<Vec<Option<vfield_viz::Bar>>> = plan
+        .rows
+        .iter()
+        .map(|r| {
+            cols.iter()
+                .map(|c| {
+                    let cl = cell(recs, r.id, c);
+                    summary(&cl).map(|(m, sd, _)| vfield_viz::Bar {
+                        value: m,
+                        error: match (cl.len(), cl.first().and_then(|x| x.ci)) {
+                            (1, Some([lo, hi])) => Some((lo, hi)),
+                            (1, None) => None,
+                            _ => Some((m - sd, m + sd)),
+                        },
+                    })
+                })
+                .collect()
+        })
+        .collect();
+    let title = format!("Car 3D AP R40 per row and set ({} profile, {} seed(s))", plan.profile.name, plan.seeds);
+    let img = vfield_viz::bar_figure(&title, "AP R40 (%)", &groups, &series, &bars, 1280, 520)?;
+    img.save_png(path)?;
+    Ok(())
+}
+
+/// Writes metrics.json, report.md and figures/ into `root`; returns the report's path.
+///
+/// # Errors
+/// A job's output that does not parse, a file that cannot be written.
+pub fn write(root: &Path, plan: &Plan) -> Result<PathBuf> {
+    let recs = collect(root, plan)?;
+    crashd_io::write_atomic(&root.join("metrics.json"), serde_json::to_string_pretty(&recs)?.as_bytes())?;
+    let fig_dir = root.join("figures");
+    std::fs::create_dir_all(&fig_dir).with_context(|| format!("creating {}", fig_dir.display()))?;
+    let mut figures = Vec::new();
+    if !recs.is_empty() {
+        ood_figure(plan, &recs, &fig_dir.join("ap_per_row.png"))?;
+        figures.push(("Car 3D AP R40 per row and set".to_string(), PathBuf::from("figures/ap_per_row.png")));
+    }
+    let copy = |from: PathBuf, to: &str, caption: &str, figures: &mut Vec<(String, PathBuf)>| -> Result<()> {
+        if from.is_file() {
+            let bytes = std::fs::read(&from).with_context(|| format!("reading {}", from.display()))?;
+            crashd_io::write_atomic(&fig_dir.join(to), &bytes)?;
+            figures.push((caption.to_string(), Path::new("figures").join(to)));
+        }
+        Ok(())
+    };
+    copy(
+        root.join(job_dir("figure-field-s0")).join("field.png"),
+        "field.png",
+        "A car of the KITTI val split under a learned field (seed 0), coloured by displacement along the ray",
+        &mut figures,
+    )?;
+    for r in ["standard", "vfield"] {
+        copy(
+            root.join(job_dir(&format!("eval-{r}-s0"))).join("pr/car_3d_pr.png"),
+            &format!("pr_{r}.png"),
+            &format!("PR curves, Car 3D, KITTI val: {} (seed 0)", label_of(r)),
+            &mut figures,
+        )?;
+    }
+    let md = markdown(plan, &recs, &figures);
+    let path = root.join("report.md");
+    crashd_io::write_atomic(&path, md.as_bytes())?;
+    Ok(path)
+}

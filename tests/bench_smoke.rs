@@ -1,0 +1,131 @@
+//! The benchmark's smoke run end to end (`vfield bench kitti --profile smoke`, what `cargo xtask bench-kitti
+//! --profile smoke` runs): every job and the report; a run killed with `kill -9` (the whole process group, as a
+//! lost machine) continues where it stopped and ends with the same metrics as an uninterrupted run; two shards
+//! running side by side on one folder, merged by `vfield bench report`, give the same metrics again.
+//!
+//! A workspace-level test (the top-level `tests/` folder), built as a test of vfield-cli so that it runs the
+//! `vfield` binary cargo built for it.
+#![allow(clippy::unwrap_used, clippy::expect_used)]
+
+use std::os::unix::process::CommandExt;
+use std::path::Path;
+use std::process::{Command, Stdio};
+use std::time::{Duration, Instant};
+
+const ROWS: &str = "standard,l2,vfield,sn,no-learn";
+
+fn vfield() -> Command {
+    Command::new(env!("CARGO_BIN_EXE_vfield"))
+}
+
+fn bench(out: &Path, extra: &[&str]) -> Command {
+    let mut c = vfield();
+    c.args(["bench", "kitti", "--profile", "smoke", "--rows", ROWS, "--quiet", "--out"]).arg(out).args(extra);
+    c
+}
+
+fn ok(mut c: Command) -> String {
+    let o = c.output().unwrap();
+    let text = format!("{}{}", String::from_utf8_lossy(&o.stdout), String::from_utf8_lossy(&o.stderr));
+    assert!(o.status.success(), "{c:?} failed:\n{text}");
+    text
+}
+
+fn metrics(dir: &Path) -> serde_json::Value {
+    serde_json::from_str(&std::fs::read_to_string(dir.join("metrics.json")).unwrap()).unwrap()
+}
+
+fn done(dir: &Path) -> Vec<String> {
+    let mut v: Vec<String> = std::fs::read_dir(dir.join("jobs"))
+        .map(|r| r.filter_map(Result::ok).filter(|e| e.path().join("done.json").is_file()))
+        .into_iter()
+        .flatten()
+        .map(|e| e.file_name().to_string_lossy().into_owned())
+        .collect();
+    v.sort();
+    v
+}
+
+#[test]
+fn smoke_benchmark_resumes_after_kill_9_and_shards_merge_to_the_same_metrics() {
+    let tmp = tempfile::tempdir().unwrap();
+
+    // 1. Uninterrupted.
+    let clean = tmp.path().join("clean");
+    let log = ok(bench(&clean, &[]));
+    assert!(log.contains("0 failed"), "{log}");
+    let reference = metrics(&clean);
+    let records = reference.as_array().unwrap();
+    for (domain, group) in [("kitti", ""), ("waymo", ""), ("crashd", "normal/clean"), ("crashd", "normal/crash")] {
+        assert!(
+            records
+                .iter()
+                .any(|r| r["row"] == "vfield" && r["domain"] == domain && r["group"] == group && r["metric"] == "3d"),
+            "no 3D AP of the vfield row on {domain} {group}"
+        );
+    }
+    for row in ["l2", "vfield", "no-learn", "table5:unleash", "table5:full"] {
+        assert!(records.iter().any(|r| r["row"] == row && r["metric"] == "asr"), "no ASR of {row}");
+    }
+    assert!(records.iter().any(|r| r["domain"] == "crashd" && r["counts"].is_array()), "no TP / FP / FN");
+    let report = std::fs::read_to_string(clean.join("report.md")).unwrap();
+    for must in
+        ["| 3D-VField |", "the paper's", "Table 5", "CrashD breakdown", "figures/ap_per_row.png", "figures/field.png"]
+    {
+        assert!(report.contains(must), "report.md lacks `{must}`");
+    }
+    for fig in ["ap_per_row.png", "field.png", "pr_standard.png", "pr_vfield.png"] {
+        let bytes = std::fs::read(clean.join("figures").join(fig)).unwrap();
+        assert_eq!(&bytes[1..4], b"PNG", "{fig}");
+    }
+    // A rerun does nothing.
+    let again = ok(bench(&clean, &[]));
+    assert!(again.contains("0 jobs run"), "{again}");
+
+    // 2. Killed with kill -9 (the process group: the benchmark and the step it runs) once some jobs are done.
+    let killed = tmp.path().join("killed");
+    let mut c = bench(&killed, &[]);
+    c.stdout(Stdio::null()).stderr(Stdio::null()).process_group(0);
+    let mut child = c.spawn().unwrap();
+    let t = Instant::now();
+    while done(&killed).len() < 8 && t.elapsed() < Duration::from_secs(600) {
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    let before = done(&killed);
+    // `--` before the negative id: procps' kill reads `-9 -PID` otherwise as options, and a stray `-1` is every
+    // process of the user.
+    let status = Command::new("kill").args(["-KILL", "--", &format!("-{}", child.id())]).status().unwrap();
+    assert!(status.success());
+    let _ = child.wait();
+    assert!(before.len() >= 8, "only {before:?} were done");
+    assert!(!killed.join("metrics.json").exists(), "the run ended before it was killed: give it more work");
+    let resumed = ok(bench(&killed, &[]));
+    let reused: usize = resumed
+        .lines()
+        .find_map(|l| l.split(" reused").next().and_then(|x| x.rsplit(' ').next()).and_then(|n| n.parse().ok()))
+        .unwrap();
+    assert!(reused >= before.len(), "{reused} reused of {} done before the kill:\n{resumed}", before.len());
+    assert_eq!(metrics(&killed), reference, "the resumed run's metrics differ from the uninterrupted run's");
+
+    // 3. Two shards at once on one folder, then the merge.
+    let sharded = tmp.path().join("sharded");
+    let mut shards: Vec<_> = (0..2)
+        .map(|i| {
+            let mut c = bench(&sharded, &["--shard", &format!("{i}/2")]);
+            c.stdout(Stdio::piped()).stderr(Stdio::piped());
+            c.spawn().unwrap()
+        })
+        .collect();
+    for s in shards.drain(..) {
+        let o = s.wait_with_output().unwrap();
+        assert!(o.status.success(), "a shard failed: {}", String::from_utf8_lossy(&o.stderr));
+        assert!(String::from_utf8_lossy(&o.stdout).contains("shard done"));
+    }
+    assert!(!sharded.join("metrics.json").exists(), "a shard wrote the report");
+    ok({
+        let mut c = vfield();
+        c.args(["bench", "report"]).arg(&sharded);
+        c
+    });
+    assert_eq!(metrics(&sharded), reference, "the merged shards' metrics differ from the unsharded run's");
+}

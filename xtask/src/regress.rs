@@ -1,0 +1,206 @@
+//! `cargo xtask ci-regress`: the smoke benchmark (`vfield bench kitti --profile smoke`, seed 0, deterministic)
+//! compared with the committed expectations `tests/expected/ci_regress.json`: every Car 3D / BEV AP R40 of the
+//! table's columns, every ASR and every row's last training loss. Each number has a tolerance of twice its
+//! seed-to-seed standard deviation, measured by `--update` over `--seeds K` runs (seeds 0..K; the expected value
+//! is seed 0's, which a deterministic run reproduces), with a floor for numbers that do not move across seeds.
+//! A missing number or one outside its tolerance fails the task with a table of what moved and by how much.
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+
+use anyhow::{Context, Result, bail};
+use serde_json::{Value, json};
+
+use crate::Vfield;
+
+const EXPECTED: &str = "tests/expected/ci_regress.json";
+
+/// The key of a record, and whether the check covers it.
+fn key(r: &Value) -> Option<String> {
+    let s = |k: &str| r[k].as_str().unwrap_or_default().to_string();
+    let (domain, group, metric, difficulty) = (s("domain"), s("group"), s("metric"), s("difficulty"));
+    let covered = match metric.as_str() {
+        "asr" | "train_loss" => true,
+        "3d" | "bev" => match domain.as_str() {
+            "kitti" => ["easy", "moderate", "hard"].contains(&difficulty.as_str()),
+            "waymo" => difficulty == "visible",
+            "crashd" => difficulty == "visible" && group.matches('/').count() == 1,
+            _ => false,
+        },
+        _ => false,
+    };
+    covered.then(|| format!("{}|{domain}|{group}|{metric}|{}|{difficulty}", s("row"), r["iou"]))
+}
+
+/// The covered numbers of a run folder, per seed: key -> values in seed order.
+fn numbers(dir: &Path) -> Result<BTreeMap<String, BTreeMap<u64, f64>>> {
+    let path = dir.join("metrics.json");
+    let text = std::fs::read_to_string(&path).with_context(|| format!("reading {}", path.display()))?;
+    let recs: Vec<Value> = serde_json::from_str(&text).with_context(|| format!("parsing {}", path.display()))?;
+    let mut out: BTreeMap<String, BTreeMap<u64, f64>> = BTreeMap::new();
+    for r in &recs {
+        if let (Some(k), Some(seed), Some(v)) = (key(r), r["seed"].as_u64(), r["ap_r40"].as_f64()) {
+            out.entry(k).or_default().insert(seed, v);
+        }
+    }
+    Ok(out)
+}
+
+/// The tolerance floor of a number that did not move across seeds: 0.05 points of AP or ASR; 1e-4 relative for a
+/// loss (float rounding of another build).
+fn floor(key: &str, value: f64) -> f64 {
+    if key.contains("|train_loss|") { 1e-4 * value.abs().max(1.0) } else { 0.05 }
+}
+
+fn options(extra: &[String]) -> Result<(bool, u64, Option<PathBuf>, Option<PathBuf>)> {
+    let (mut update, mut seeds, mut bin, mut out) = (false, 3u64, None, None);
+    let mut it = extra.iter();
+    while let Some(a) = it.next() {
+        match a.as_str() {
+            "--update" => update = true,
+            "--seeds" => seeds = it.next().context("--seeds needs a number")?.parse().context("--seeds")?,
+            "--vfield" => bin = Some(PathBuf::from(it.next().context("--vfield needs a path")?)),
+            "--out" => out = Some(PathBuf::from(it.next().context("--out needs a directory")?)),
+            other => bail!("unknown ci-regress option `{other}` (known: --update, --seeds K, --vfield BIN, --out DIR)"),
+        }
+    }
+    if seeds < 2 && update {
+        bail!("--update needs --seeds K with K >= 2 (the tolerances are the seed-to-seed spread)");
+    }
+    Ok((update, seeds, bin, out))
+}
+
+/// The numbers of `records` (the expectations) that `got` misses or moves beyond their tolerance, and their table.
+fn compare(records: &[Value], got: &BTreeMap<String, BTreeMap<u64, f64>>) -> (usize, String) {
+    let mut table =
+        String::from("| number | expected | got | difference | tolerance | |\n|---|---:|---:|---:|---:|---|\n");
+    let mut moved = 0;
+    for r in records {
+        let key = r["key"].as_str().unwrap_or_default();
+        let (exp, tol) = (r["expected"].as_f64().unwrap_or(f64::NAN), r["tolerance"].as_f64().unwrap_or(0.0));
+        match got.get(key).and_then(|v| v.get(&0)) {
+            Some(v) if (v - exp).abs() <= tol => {}
+            Some(v) => {
+                moved += 1;
+                table.push_str(&format!("| {key} | {exp:.4} | {v:.4} | {:+.4} | {tol:.4} | MOVED |\n", v - exp));
+            }
+            None => {
+                moved += 1;
+                table.push_str(&format!("| {key} | {exp:.4} | - | - | {tol:.4} | MISSING |\n"));
+            }
+        }
+    }
+    (moved, table)
+}
+
+pub(crate) fn ci_regress(extra: &[String]) -> Result<()> {
+    let root = crate::root()?;
+    let (update, seeds, bin, out) = options(extra)?;
+    let vf = match bin {
+        Some(b) => Vfield::at(&root, b),
+        None => Vfield::build(&root)?,
+    };
+    let k = if update { seeds } else { 1 };
+    let out = out.unwrap_or_else(|| root.join(format!("target/ci-regress/seeds{k}")));
+    // A fresh run every time: a folder of an earlier run would be reused job by job, whatever the binary.
+    if out.exists() {
+        std::fs::remove_dir_all(&out).with_context(|| format!("emptying {}", out.display()))?;
+    }
+    let s = out.to_string_lossy().into_owned();
+    vf.run(
+        "smoke benchmark",
+        &["bench", "kitti", "--profile", "smoke", "--seeds", &k.to_string(), "--out", &s, "--quiet"],
+    )?;
+    let got = numbers(&out)?;
+    let expected_path = root.join(EXPECTED);
+    if update {
+        let mut records = Vec::new();
+        for (key, by_seed) in &got {
+            let vals: Vec<f64> = by_seed.values().copied().collect();
+            let n = vals.len() as f64;
+            let mean = vals.iter().sum::<f64>() / n;
+            let std = if vals.len() > 1 {
+                (vals.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / (n - 1.0)).sqrt()
+            } else {
+                0.0
+            };
+            let Some(first) = by_seed.get(&0) else { continue };
+            records.push(json!({
+                "key": key, "expected": first, "tolerance": (2.0 * std).max(floor(key, *first)),
+                "seed_std": std, "seeds": vals.len(),
+            }));
+        }
+        let doc = json!({
+            "about": "cargo xtask ci-regress: smoke-profile numbers of seed 0 and their tolerances (2 x the std \
+                      over seeds 0..K, with a floor); key = row|domain|group|metric|iou|difficulty. Rewrite with \
+                      `cargo xtask ci-regress --update --seeds 3`.",
+            "seeds": seeds,
+            "records": records,
+        });
+        if let Some(dir) = expected_path.parent() {
+            std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+        }
+        std::fs::write(&expected_path, serde_json::to_string_pretty(&doc)? + "\n")
+            .with_context(|| format!("writing {}", expected_path.display()))?;
+        println!(
+            "ci-regress: {} expectations from {seeds} seeds written to {}",
+            records.len(),
+            expected_path.display()
+        );
+        return Ok(());
+    }
+    let text =
+        std::fs::read_to_string(&expected_path).with_context(|| format!("reading {}", expected_path.display()))?;
+    let doc: Value = serde_json::from_str(&text).with_context(|| format!("parsing {}", expected_path.display()))?;
+    let records = doc["records"].as_array().context("the expectations have no `records`")?;
+    let (moved, table) = compare(records, &got);
+    let new: Vec<&String> = got.keys().filter(|k| !records.iter().any(|r| r["key"] == k.as_str())).collect();
+    if moved > 0 {
+        print!("{table}");
+        bail!(
+            "ci-regress: {moved} of {} numbers moved beyond their tolerance or are missing (if the change is \
+             intended: `cargo xtask ci-regress --update --seeds 3` and commit {EXPECTED})",
+            records.len()
+        );
+    }
+    println!(
+        "ci-regress: all {} numbers within their tolerances{}",
+        records.len(),
+        if new.is_empty() { String::new() } else { format!(" ({} new numbers have no expectation yet)", new.len()) }
+    );
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_check_covers_the_table_and_not_the_fine_groups() {
+        let r = |domain: &str, group: &str, metric: &str, difficulty: &str| json!({"row": "vfield", "domain": domain, "group": group, "metric": metric, "iou": 0.7, "difficulty": difficulty});
+        assert!(key(&r("kitti", "", "3d", "moderate")).is_some());
+        assert!(key(&r("kitti", "", "3d", "0-20m")).is_none());
+        assert!(key(&r("crashd", "normal/crash", "3d", "visible")).is_some());
+        assert!(key(&r("crashd", "normal/linear/hard/crash", "3d", "visible")).is_none());
+        assert!(key(&r("kitti", "", "asr", "")).is_some());
+        assert!(key(&r("kitti", "", "aos", "moderate")).is_none());
+        assert!((floor("a|kitti||train_loss|0.0|", 3.0) - 3e-4).abs() < 1e-12);
+        assert!((floor("a|kitti||3d|0.7|moderate", 3.0) - 0.05).abs() < 1e-12);
+    }
+
+    #[test]
+    fn a_moved_or_missing_number_fails_and_is_tabled() {
+        let records = vec![
+            json!({"key": "a", "expected": 10.0, "tolerance": 0.5}),
+            json!({"key": "b", "expected": 1.0, "tolerance": 0.1}),
+            json!({"key": "c", "expected": 2.0, "tolerance": 0.1}),
+        ];
+        let got: BTreeMap<String, BTreeMap<u64, f64>> =
+            [("a", 10.4), ("b", 1.3)].into_iter().map(|(k, v)| (k.to_string(), BTreeMap::from([(0, v)]))).collect();
+        let (moved, table) = compare(&records, &got);
+        assert_eq!(moved, 2);
+        assert!(table.contains("| b | 1.0000 | 1.3000 | +0.3000 | 0.1000 | MOVED |"), "{table}");
+        assert!(table.contains("| c | 2.0000 | - | - | 0.1000 | MISSING |"), "{table}");
+        assert!(!table.contains("| a |"));
+    }
+}
