@@ -73,6 +73,10 @@ impl TransferTransform {
     }
 }
 
+/// The image size of the Waymo Open Dataset's front camera (`image_0`), pixels: what a frame without an image
+/// file or an info pickle is given.
+pub const WAYMO_FRONT_IMAGE_SIZE: (u32, u32) = (1920, 1280);
+
 /// How to read a Waymo KITTI-format directory.
 #[derive(Debug, Clone, PartialEq)]
 pub struct WaymoOptions {
@@ -196,6 +200,12 @@ impl FrameSource for WaymoDir {
             }
             // the "missing calibration" warning is expected for the mmdetection3d sample without calib files
             f.meta.warnings.retain(|w| !w.contains("missing calibration"));
+        }
+        // No image file and no info pickle to give its size: the front camera's of the Waymo Open Dataset
+        // (`label_0` is its), not KITTI's 1242 x 375, which would crop a camera-view filter to the rows above its
+        // principal point.
+        if f.meta.image_size.is_none() {
+            f.meta.image_size = Some(WAYMO_FRONT_IMAGE_SIZE);
         }
         if let Some(t) = &self.transfer {
             t.apply(&mut f);

@@ -10,7 +10,7 @@ use nalgebra::{Matrix3, Matrix3x4};
 pub const IMAGE_SIZE: (u32, u32) = (1242, 375);
 
 /// Image size of Waymo's front camera `(width, height)`, pixels.
-pub const WAYMO_IMAGE_SIZE: (u32, u32) = (1920, 1280);
+pub const WAYMO_IMAGE_SIZE: (u32, u32) = crashd_io::waymo::WAYMO_FRONT_IMAGE_SIZE;
 /// Focal length of Waymo's front camera, pixels (typical of the v1 segments; each segment has its own).
 pub const WAYMO_FOCAL_PX: f64 = 2055.6;
 /// Principal point of Waymo's front camera, pixels (typical; each segment has its own).

@@ -121,6 +121,20 @@ fn the_transfer_transform_puts_the_ground_at_the_height_kitti_models_expect() {
         zs.sort_by(f64::total_cmp);
         let median = zs[zs.len() / 2];
         assert!((median + 1.6).abs() < 0.2, "frame {i}: median ground z {median}");
+        // The camera-view filter a KITTI-trained detector applies keeps the ground and the cars ahead: the frame
+        // has the front camera's image size (no image file is written), not KITTI's.
+        assert_eq!(f.meta.image_size, Some((1920, 1280)));
+        let mut view = f.clone();
+        assert!(crashd_io::kitti::apply_fov_filter(&mut view, crashd_io::kitti::DEFAULT_IMAGE_SIZE));
+        let ground_ahead = view.points.iter().filter(|p| p[2] < -1.2 && p[0] > 5.0).count();
+        assert!(ground_ahead > 1000, "frame {i}: {ground_ahead} ground points ahead in the camera's view");
+        for o in f.objects.iter().filter(|o| o.truncation < 0.3 && o.class_name == "Car") {
+            let b = o.box3.unwrap();
+            let pt = |p: &[f32; 4]| nalgebra::Point3::new(f64::from(p[0]), f64::from(p[1]), f64::from(p[2]));
+            let inside = view.points.iter().filter(|p| b.contains(&pt(p), 0.0)).count();
+            let all = f.points.iter().filter(|p| b.contains(&pt(p), 0.0)).count();
+            assert!(inside * 10 >= all * 7, "frame {i}: a visible car keeps {inside} of its {all} points");
+        }
         // The crop: nothing behind the car or beyond 70 m ahead / 40 m to the side; boxes lowered with the points.
         assert!(f.points.iter().all(|p| transfer.keeps(f64::from(p[0]), f64::from(p[1]))));
         // (The street's slope is at most 0.015 along x and 0.01 across, its bumps 5 cm.)
