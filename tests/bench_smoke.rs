@@ -1,7 +1,8 @@
 //! The benchmark's smoke run end to end (`vfield bench kitti --profile smoke`, what `cargo xtask bench-kitti
 //! --profile smoke` runs): every job and the report; a run killed with `kill -9` (the whole process group, as a
 //! lost machine) continues where it stopped and ends with the same metrics as an uninterrupted run; two shards
-//! running side by side on one folder, merged by `vfield bench report`, give the same metrics again.
+//! running side by side on one folder (one by `--shard`, one by a Slurm array task's environment), merged by
+//! `vfield bench report`, give the same metrics again.
 //!
 //! A workspace-level test (the top-level `tests/` folder), built as a test of vfield-cli so that it runs the
 //! `vfield` binary cargo built for it.
@@ -107,11 +108,15 @@ fn smoke_benchmark_resumes_after_kill_9_and_shards_merge_to_the_same_metrics() {
     assert!(reused >= before.len(), "{reused} reused of {} done before the kill:\n{resumed}", before.len());
     assert_eq!(metrics(&killed), reference, "the resumed run's metrics differ from the uninterrupted run's");
 
-    // 3. Two shards at once on one folder, then the merge.
+    // 3. Two shards at once on one folder, then the merge: shard 0 by its flag, shard 1 as a Slurm array task
+    // finds it in the environment (which the steps it runs must not see: `vfield learn` would take it for its own).
     let sharded = tmp.path().join("sharded");
     let mut shards: Vec<_> = (0..2)
         .map(|i| {
-            let mut c = bench(&sharded, &["--shard", &format!("{i}/2")]);
+            let mut c = if i == 0 { bench(&sharded, &["--shard", "0/2"]) } else { bench(&sharded, &[]) };
+            if i == 1 {
+                c.env("SLURM_ARRAY_TASK_ID", "1").env("SLURM_ARRAY_TASK_COUNT", "2");
+            }
             c.stdout(Stdio::piped()).stderr(Stdio::piped());
             c.spawn().unwrap()
         })

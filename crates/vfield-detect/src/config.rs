@@ -603,9 +603,17 @@ fn yes() -> bool {
 }
 
 fn default_augment() -> Vec<AugmentStep> {
+    standard_augment(15)
+}
+
+/// OpenPCDet's KITTI PointPillars augmentation list (the default of a config without `[[augment]]`, and the
+/// standard row of the benchmark): GT sampling of `car_count` cars with at least 5 points, set down on the ground,
+/// flip about x, rotation in +-pi/4, scaling in [0.95, 1.05], the range filter and the point shuffle.
+#[must_use]
+pub fn standard_augment(car_count: usize) -> Vec<AugmentStep> {
     vec![
         AugmentStep::GtSampling {
-            groups: vec![SampleGroup { class_name: "Car".to_string(), count: 15, min_points: 5 }],
+            groups: vec![SampleGroup { class_name: "Car".to_string(), count: car_count, min_points: 5 }],
             align_to_ground: true,
         },
         AugmentStep::WorldFlip { axes: vec!["x".to_string()] },

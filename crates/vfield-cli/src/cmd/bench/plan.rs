@@ -6,7 +6,7 @@ use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result, bail};
 use serde::{Deserialize, Serialize};
-use vfield_detect::config::{AugmentStep, Config, SampleGroup};
+use vfield_detect::config::{AugmentStep, Config};
 
 /// The sizes of one benchmark run.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -304,21 +304,6 @@ fn data_jobs(p: &Profile, src: &Sources, jobs: &mut Vec<Job>) -> Data {
     Data { kitti, crashd, waymo, jobs: names }
 }
 
-/// The standard augmentation of a profile (OpenPCDet's KITTI PointPillars list).
-fn standard_augment(p: &Profile) -> Vec<AugmentStep> {
-    vec![
-        AugmentStep::GtSampling {
-            groups: vec![SampleGroup { class_name: "Car".into(), count: p.sample_count, min_points: 5 }],
-            align_to_ground: true,
-        },
-        AugmentStep::WorldFlip { axes: vec!["x".into()] },
-        AugmentStep::WorldRotation { range_rad: [-std::f64::consts::FRAC_PI_4, std::f64::consts::FRAC_PI_4] },
-        AugmentStep::WorldScaling { range: [0.95, 1.05] },
-        AugmentStep::RangeFilter,
-        AugmentStep::PointShuffle,
-    ]
-}
-
 /// The bank a seed's 3D-VField rows train with, and the no-learn one.
 fn bank_path(seed: u64) -> PathBuf {
     job_dir(&format!("bank-s{seed}")).join("bank.safetensors")
@@ -468,7 +453,7 @@ pub fn jobs(p: &Profile, src: &Sources, rows: &[Row], seeds: u64) -> Result<Vec<
             cfg.name = format!("bench-{id}-s{seed}");
             cfg.train.epochs = p.epochs;
             cfg.train.seed = seed;
-            let mut aug = standard_augment(p);
+            let mut aug = vfield_detect::config::standard_augment(p.sample_count);
             let mut deps = data.jobs.clone();
             let mut sn_at = None;
             match *id {

@@ -264,30 +264,37 @@ pub fn markdown(plan: &Plan, recs: &[Record], figures: &[(String, PathBuf)]) -> 
     let source = |given: &Option<PathBuf>, sim: String| given.as_ref().map_or(sim, |g| format!("`{}`", g.display()));
     let seed = |k: &str| super::plan::SIM_SEEDS.iter().find(|(n, _)| *n == k).map_or(0, |(_, s)| *s);
     let _ = writeln!(md, "**Sources of the columns:**\n");
-    let _ = writeln!(
-        md,
-        "- KITTI columns (easy / mod. / hard, ASR): {} (val split; IoU 0.7, the devkit's difficulties)",
-        source(
+    let sets = [
+        (
             &plan.sources.kitti,
-            format!("KITTI-like, `vfield sim kitti --frames {} --seed {}`", p.kitti_frames, seed("kitti"))
-        )
-    );
-    let _ = writeln!(
-        md,
-        "- Waymo: {} (the transfer transform: crop x in [0, 70] m, |y| <= 40 m, lowered 1.6 m; IoU 0.5, `visible`)",
-        source(
+            "KITTI columns (easy / mod. / hard, ASR)",
+            "KITTI-like",
+            "kitti",
+            p.kitti_frames,
+            "val split; IoU 0.7, the devkit's difficulties",
+        ),
+        (
             &plan.sources.waymo,
-            format!("Waymo-like, `vfield sim waymo --frames {} --seed {}`", p.waymo_frames, seed("waymo"))
-        )
-    );
-    let _ = writeln!(
-        md,
-        "- CrashD: {} (IoU 0.7, `visible`: docs/EVALUATION.md's out-of-domain protocol)\n",
-        source(
+            "Waymo",
+            "Waymo-like",
+            "waymo",
+            p.waymo_frames,
+            "the transfer transform: crop x in [0, 70] m, |y| <= 40 m, lowered 1.6 m; IoU 0.5, `visible`",
+        ),
+        (
             &plan.sources.crashd,
-            format!("CrashD-like, `vfield sim crashd --frames {} --seed {}`", p.crashd_scenes, seed("crashd"))
-        )
-    );
+            "CrashD",
+            "CrashD-like",
+            "crashd",
+            p.crashd_scenes,
+            "IoU 0.7, `visible`: docs/EVALUATION.md's out-of-domain protocol",
+        ),
+    ];
+    for (given, column, like, kind, frames, rule) in sets {
+        let sim = format!("{like}, `vfield sim {kind} --frames {frames} --seed {}`", seed(kind));
+        let _ = writeln!(md, "- {column}: {} ({rule})", source(given, sim));
+    }
+    md.push('\n');
     let spread_note = if plan.seeds > 1 {
         format!(
             "mean ± std over {} seeds; **bold**: differs from the standard row by more than twice the larger of the \
