@@ -84,6 +84,9 @@ enum Command {
     /// Benchmarks: `kitti`, the paper's Table 1 as a resumable, shardable job graph (`cargo xtask bench-kitti`), and
     /// `report DIR`, its report from the jobs a run folder holds
     Bench(cmd::bench::Args),
+    /// Convert a dataset: `crashd`, native CrashD to the KITTI layout with class-folder split files (for `vfield eval
+    /// --crashd-splits` and `vfield bench kitti --crashd`)
+    Convert(cmd::convert::Args),
 }
 
 fn main() -> ExitCode {
@@ -104,6 +107,7 @@ fn main() -> ExitCode {
         Command::Augment(a) => cmd::augment::run(&a),
         Command::Render(a) => cmd::render::run(&a),
         Command::Bench(a) => cmd::bench::run(&a),
+        Command::Convert(a) => cmd::convert::run(&a),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

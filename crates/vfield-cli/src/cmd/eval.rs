@@ -361,7 +361,11 @@ pub fn run(a: &Args) -> Result<()> {
             None
         };
         if let (true, Some(splits)) = (a.bootstrap > 0, &splits) {
-            md.push_str(&twin_report(a, splits, &prepared, &cfg, group_difficulty)?);
+            // A set whose classes do not pair line by line (frames without a twin) still has its groups.
+            match twin_report(a, splits, &prepared, &cfg, group_difficulty) {
+                Ok(t) => md.push_str(&t),
+                Err(e) => eprintln!("warning: no damage effect paired by scene: {e:#}"),
+            }
         }
         if let Some(path) = &a.groups_json {
             // Per group: its frames and metrics, its TP / FP / FN at each class's 3D IoU (supp. Table 11's

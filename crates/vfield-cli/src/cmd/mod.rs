@@ -3,6 +3,7 @@ pub mod attack;
 pub mod augment;
 pub mod bank;
 pub mod bench;
+pub mod convert;
 pub mod demo;
 pub mod eval;
 pub mod inspect;

@@ -248,6 +248,12 @@ fn run_job(root: &Path, job: &Job, fingerprint: &str, exe: &Path) -> Result<()> 
     for step in &job.steps {
         match step {
             Step::Text { path, text } => crashd_io::write_atomic(&root.join(path), text.as_bytes())?,
+            Step::Clear { path } => {
+                let p = root.join(path);
+                if p.exists() {
+                    std::fs::remove_dir_all(&p).with_context(|| format!("removing {}", p.display()))?;
+                }
+            }
             Step::DetectorConfig { path, config, sn_from, sn_at } => {
                 let mut cfg: Config = (**config).clone();
                 if let Some(sn) = sn_from {

@@ -71,8 +71,9 @@ pub struct KittiArgs {
     /// A Waymo KITTI-format root in place of the Waymo-like set.
     #[arg(long)]
     pub waymo: Option<PathBuf>,
-    /// A CrashD set in the KITTI layout (`training/label_2`, class-folder split files in `ImageSets/`) in place
-    /// of the CrashD-like set.
+    /// A CrashD set in place of the CrashD-like set: its native layout (one root of class folders; converted by a
+    /// job, `vfield convert crashd`), or the KITTI layout (`training/label_2`, class-folder split files in
+    /// `ImageSets/`).
     #[arg(long)]
     pub crashd: Option<PathBuf>,
     /// Backend of every step (default: the profile's).
@@ -152,7 +153,15 @@ fn kitti(a: &KittiArgs) -> Result<()> {
         Some(r) => r.clone(),
         None => ROWS.iter().map(|r| r.id.to_string()).collect(),
     };
-    let sources = Sources { kitti: absolute(&a.kitti)?, waymo: absolute(&a.waymo)?, crashd: absolute(&a.crashd)? };
+    let crashd = absolute(&a.crashd)?;
+    let crashd_native = match &crashd {
+        Some(c) => {
+            crashd_io::layout::detect_layout(c).with_context(|| format!("--crashd {}", c.display()))?
+                == crashd_io::layout::Layout::Crashd
+        }
+        None => false,
+    };
+    let sources = Sources { kitti: absolute(&a.kitti)?, waymo: absolute(&a.waymo)?, crashd, crashd_native };
     let plan = Plan { profile, seeds: a.seeds, row_ids, sources, rows: Vec::new() }.resolve()?;
     let jobs = plan::jobs(&plan.profile, &plan.sources, &plan.rows, plan.seeds)?;
     let shard = super::learn::shard_from(a.shard.as_deref(), a.shard_count, &|k| std::env::var(k).ok())?;

@@ -207,6 +207,8 @@ pub enum Step {
     DetectorConfig { path: PathBuf, config: Box<Config>, sn_from: Option<PathBuf>, sn_at: usize },
     /// Writes a text file.
     Text { path: PathBuf, text: String },
+    /// Removes a folder (what a step that does not resume left there).
+    Clear { path: PathBuf },
 }
 
 /// One job: a directory `jobs/NAME/` with a done marker, steps, and the jobs it needs.
@@ -229,9 +231,12 @@ pub struct Sources {
     pub kitti: Option<PathBuf>,
     /// A Waymo KITTI-format root in place of the Waymo-like set.
     pub waymo: Option<PathBuf>,
-    /// A CrashD set in the KITTI layout (with the class-folder split files in `ImageSets/`) in place of the
-    /// CrashD-like set.
+    /// A CrashD set in place of the CrashD-like set: in the KITTI layout (with the class-folder split files in
+    /// `ImageSets/`), or native (then `crashd_native`, and a job converts it: `vfield convert crashd`).
     pub crashd: Option<PathBuf>,
+    /// `crashd` is in CrashD's native layout.
+    #[serde(default)]
+    pub crashd_native: bool,
 }
 
 /// The folder of a job.
@@ -294,10 +299,26 @@ fn data_jobs(p: &Profile, src: &Sources, jobs: &mut Vec<Job>) -> Data {
     names.extend([a, b, c].into_iter().flatten());
     let crashd = match &src.crashd {
         Some(g) => {
-            // The rendered CrashD-like set is not needed then.
+            // The rendered CrashD-like set is not needed then; a native CrashD set is converted by a job.
             jobs.retain(|j| j.name != "data-crashd");
             names.retain(|n| n != "data-crashd");
-            g.clone()
+            if src.crashd_native {
+                let out = job_dir("data-crashd").join("ds");
+                jobs.push(Job {
+                    name: "data-crashd".into(),
+                    deps: Vec::new(),
+                    steps: vec![
+                        // A killed conversion starts again: `vfield convert` refuses a folder that holds files.
+                        Step::Clear { path: out.clone() },
+                        Step::Vfield { args: args(&["convert", "crashd", &s(g), "--out", &s(&out)]), capture: None },
+                    ],
+                    cost: 20.0,
+                });
+                names.push("data-crashd".into());
+                out
+            } else {
+                g.clone()
+            }
         }
         None => crashd_root.join("kitti"),
     };
@@ -760,9 +781,18 @@ mod tests {
         assert!(sn.contains(&"sn-delta".to_string()) && sn.contains(&"asr-l2-s0".to_string()));
         assert!(!sn.iter().any(|j| j.starts_with("bank")), "{sn:?}");
         // Real data replaces the rendered sets.
-        let real = Sources { kitti: Some("/data/kitti".into()), waymo: None, crashd: Some("/data/crashd".into()) };
+        let real = Sources {
+            kitti: Some("/data/kitti".into()),
+            waymo: None,
+            crashd: Some("/data/crashd".into()),
+            crashd_native: false,
+        };
         let r = names(&["standard"], 1, &real);
         assert_eq!(r, ["data-waymo", "train-standard-s0", "eval-standard-s0"]);
+        // Native CrashD is converted first.
+        let native = Sources { crashd_native: true, ..real };
+        let r = names(&["standard"], 1, &native);
+        assert_eq!(r, ["data-waymo", "data-crashd", "train-standard-s0", "eval-standard-s0"]);
         assert!(row("nope").is_err() && Profile::named("huge").is_err());
     }
 
