@@ -102,6 +102,43 @@ fn converted_crashd_matches_the_simulators_kitti_layout_and_evaluates() {
         assert_eq!(c["fn_"], 0, "{name}: {c}");
     }
 
+    // Predicting a whole native root writes one folder of results per class folder (its ids repeat), each
+    // holding every frame of its folder.
+    let cfg = common::tiny_config(tmp.path(), 1);
+    let run = tmp.path().join("run");
+    vfield(&[
+        "train",
+        "--config",
+        cfg.to_str().unwrap(),
+        "--data",
+        out.to_str().unwrap(),
+        "--out",
+        run.to_str().unwrap(),
+        "--set",
+        "data.train_split=\"val\"",
+        "--set",
+        "data.val_split=\"val\"",
+        "--quiet",
+    ]);
+    let native_pred = tmp.path().join("native_pred");
+    vfield(&[
+        "predict",
+        "--run",
+        run.to_str().unwrap(),
+        "--data",
+        sim.join("crashd").to_str().unwrap(),
+        "--out",
+        native_pred.to_str().unwrap(),
+    ]);
+    let per_folder = split_sizes(&out.join("ImageSets"));
+    let mut written = 0;
+    for (folder, n) in per_folder.iter().filter(|(f, _)| *f != "val") {
+        let files = std::fs::read_dir(native_pred.join(folder)).unwrap().count();
+        assert_eq!(files, *n, "{folder}");
+        written += files;
+    }
+    assert_eq!(written, 12);
+
     // A second conversion into the same folder is refused.
     let e = fails(&["convert", "crashd", sim.join("crashd").to_str().unwrap(), "--out", out.to_str().unwrap()]);
     assert!(e.contains("not empty"), "{e}");

@@ -4,7 +4,7 @@
 use std::path::PathBuf;
 
 use anyhow::{Context, Result};
-use vfield_detect::run::predict::predict_source;
+use vfield_detect::run::predict::predict_source_in;
 
 /// Arguments of `vfield predict`.
 #[derive(Debug, clap::Args)]
@@ -15,7 +15,8 @@ pub struct Args {
     /// Dataset directory (KITTI, CrashD or Waymo KITTI-format).
     #[arg(long)]
     pub data: PathBuf,
-    /// Output directory for `<id>.txt` prediction files.
+    /// Output directory for `<id>.txt` prediction files (for a CrashD root of several class folders:
+    /// `<class folder>/<id>.txt`, its frame ids repeating across class folders).
     #[arg(long)]
     pub out: PathBuf,
     /// `ImageSets/<split>.txt` to predict (default: every frame).
@@ -48,7 +49,10 @@ pub fn run(a: &Args) -> Result<()> {
         eprintln!("warning: {}: {}", w.frame, w.warning);
     }
     let name = a.data.display().to_string();
-    let r = predict_source(&a.run, &*opened.source, &name, &a.out, &device)
+    // A CrashD root's frame ids repeat across its class folders: one folder of results per class folder (one
+    // class folder alone writes into --out itself).
+    let subdirs = opened.folder_of.as_deref().filter(|f| f.iter().any(|x| *x != f[0]));
+    let r = predict_source_in(&a.run, &*opened.source, &name, &a.out, &device, subdirs)
         .with_context(|| format!("predicting {} with {}", a.data.display(), a.run.display()))?;
     super::train::print_warnings(&r.warnings);
     println!(

@@ -58,12 +58,34 @@ pub fn write_predictions(
     dets: &[Vec<Detection>],
     class_names: &[String],
 ) -> Result<(), PredictError> {
-    std::fs::create_dir_all(out_dir)
-        .map_err(|source| crashd_io::IoError::Os { path: out_dir.to_path_buf(), source })?;
-    for (f, d) in frames.iter().zip(dets) {
+    write_predictions_in(out_dir, frames, dets, class_names, None)
+}
+
+/// [`write_predictions`], frame `i` into `out_dir/subdirs[i]/<id>.txt` when `subdirs` is given (a CrashD root,
+/// whose frame ids repeat across its class folders: one folder of results per class folder).
+///
+/// # Errors
+/// As [`write_predictions`].
+pub fn write_predictions_in(
+    out_dir: &Path,
+    frames: &[LabelledFrame],
+    dets: &[Vec<Detection>],
+    class_names: &[String],
+    subdirs: Option<&[String]>,
+) -> Result<(), PredictError> {
+    for (i, (f, d)) in frames.iter().zip(dets).enumerate() {
+        let dir = match subdirs.and_then(|s| s.get(i)) {
+            Some(sub) => out_dir.join(sub),
+            None => out_dir.to_path_buf(),
+        };
+        std::fs::create_dir_all(&dir).map_err(|source| crashd_io::IoError::Os { path: dir.clone(), source })?;
         let objects: Result<Vec<_>, EvaluateError> = d.iter().map(|x| detection_object(x, class_names, f)).collect();
-        let path: PathBuf = out_dir.join(format!("{}.txt", f.sample.id));
+        let path: PathBuf = dir.join(format!("{}.txt", f.sample.id));
         crashd_io::write_label_file(&path, &objects?)?;
+    }
+    if frames.is_empty() {
+        std::fs::create_dir_all(out_dir)
+            .map_err(|source| crashd_io::IoError::Os { path: out_dir.to_path_buf(), source })?;
     }
     Ok(())
 }
@@ -80,6 +102,22 @@ pub fn predict_source(
     out_dir: &Path,
     device: &Device,
 ) -> Result<PredictReport, PredictError> {
+    predict_source_in(run_dir, source, source_name, out_dir, device, None)
+}
+
+/// [`predict_source`], frame `i` of the source written into `out_dir/subdirs[i]/` when `subdirs` is given
+/// ([`write_predictions_in`]).
+///
+/// # Errors
+/// As [`predict_source`].
+pub fn predict_source_in(
+    run_dir: &Path,
+    source: &dyn FrameSource,
+    source_name: &str,
+    out_dir: &Path,
+    device: &Device,
+    subdirs: Option<&[String]>,
+) -> Result<PredictReport, PredictError> {
     let (cfg, model) = load_run(run_dir, device)?;
     let class_names = cfg.model.class_names();
     let opts = LoadOptions { class_names: &class_names, fov_filter: cfg.data.fov_filter, limit: 0 };
@@ -87,7 +125,7 @@ pub fn predict_source(
     let t = std::time::Instant::now();
     let dets = predict_frames(&model, &loaded.frames, cfg.train.batch_size)?;
     let seconds = t.elapsed().as_secs_f64();
-    write_predictions(out_dir, &loaded.frames, &dets, &class_names)?;
+    write_predictions_in(out_dir, &loaded.frames, &dets, &class_names, subdirs)?;
     let detections = dets.iter().map(Vec::len).sum();
     Ok(PredictReport {
         frames: loaded.frames.len(),
