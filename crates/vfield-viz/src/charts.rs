@@ -2,7 +2,7 @@
 
 use plotters::prelude::*;
 
-use crate::{Image, VizError, draw_err, ensure_font};
+use crate::{Image, VizError, draw_err, draw_legend, ensure_font};
 
 /// Series colours, in order (colour-blind-safe Okabe-Ito, then greys).
 const PALETTE: [RGBColor; 10] = [
@@ -80,14 +80,7 @@ pub fn curve_figure(
                 .label(c.label.clone())
                 .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 18, y)], style));
         }
-        chart
-            .configure_series_labels()
-            .position(SeriesLabelPosition::LowerLeft)
-            .background_style(WHITE.mix(0.85))
-            .border_style(RGBColor(150, 150, 150))
-            .label_font(("sans-serif", 12))
-            .draw()
-            .map_err(&e)?;
+        draw_legend(&mut chart, SeriesLabelPosition::LowerLeft).map_err(&e)?;
         root.present().map_err(&e)?;
     }
     Ok(img)

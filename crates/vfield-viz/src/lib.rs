@@ -380,24 +380,29 @@ pub fn bev_figure(view: &BevView<'_>, width: u32, height: u32) -> Result<Image, 
             .map_err(&e)?
             .label("sensor")
             .legend(|(x, y)| TriangleMarker::new((x + 9, y), 5, BLACK.filled()));
-        chart
-            .configure_series_labels()
-            .position(SeriesLabelPosition::UpperRight)
-            .background_style(WHITE.mix(0.85))
-            .border_style(RGBColor(150, 150, 150))
-            .label_font(("sans-serif", 12))
-            .draw()
-            .map_err(&e)?;
+        draw_legend(&mut chart, SeriesLabelPosition::UpperRight).map_err(&e)?;
         root.present().map_err(&e)?;
     }
     Ok(img)
 }
 
-type BevChart<'a, 'b> = ChartContext<'a, BitMapBackend<'b>, Cartesian2d<RangedCoordf64, RangedCoordf64>>;
+/// A 2D chart on f64 axes (the bird's-eye view, the curves).
+type Chart2d<'a, 'b> = ChartContext<'a, BitMapBackend<'b>, Cartesian2d<RangedCoordf64, RangedCoordf64>>;
+
+/// The legend of the series labelled so far, in the figures' one style.
+fn draw_legend<'a, 'b: 'a>(chart: &mut Chart2d<'a, 'b>, position: SeriesLabelPosition) -> DrawResult<'b> {
+    chart
+        .configure_series_labels()
+        .position(position)
+        .background_style(WHITE.mix(0.85))
+        .border_style(RGBColor(150, 150, 150))
+        .label_font(("sans-serif", 12))
+        .draw()
+}
 
 /// Boxes as footprints with their heading (centre to the front face), the first one labelled for the legend,
 /// scores beside those that have one.
-fn draw_boxes<'b>(chart: &mut BevChart<'_, 'b>, boxes: &[BevBox], style: ShapeStyle, legend: &str) -> DrawResult<'b> {
+fn draw_boxes<'b>(chart: &mut Chart2d<'_, 'b>, boxes: &[BevBox], style: ShapeStyle, legend: &str) -> DrawResult<'b> {
     for (i, b) in boxes.iter().enumerate() {
         let o = &b.object;
         let c = o.bev_corners();

@@ -149,10 +149,10 @@ pub fn run(root: &Path, jobs: &[Job], mine: &BTreeSet<String>, opts: &RunOptions
                 pending.remove(i);
                 continue;
             }
-            let foreign: Vec<&String> = j.deps.iter().filter(|d| !done.contains(*d) && !mine.contains(*d)).collect();
-            for d in &foreign {
-                if is_done(root, d, &fps[*d]) {
-                    done.insert((*d).clone());
+            // A job of another shard is done when its marker is there.
+            for d in &j.deps {
+                if !done.contains(d) && !mine.contains(d) && is_done(root, d, &fps[d]) {
+                    done.insert(d.clone());
                 }
             }
             let ready = j.deps.iter().all(|d| done.contains(d));

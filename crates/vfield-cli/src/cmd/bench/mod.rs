@@ -179,6 +179,7 @@ fn kitti(a: &KittiArgs) -> Result<()> {
     // Every shard of a run folder must run the same benchmark: the profile, seeds and sources are fixed by the
     // first; the rows may grow (a later run adds rows and keeps what is done).
     let plan_path = root.join("bench.json");
+    let mut stored = plan.clone();
     if plan_path.is_file() {
         let old = Plan::read(&root)?;
         if old.profile != plan.profile || old.seeds != plan.seeds || old.sources != plan.sources {
@@ -190,9 +191,6 @@ fn kitti(a: &KittiArgs) -> Result<()> {
                 old.seeds
             );
         }
-    }
-    let mut stored = plan.clone();
-    if let Ok(old) = Plan::read(&root) {
         for r in old.row_ids {
             if !stored.row_ids.contains(&r) {
                 stored.row_ids.push(r);

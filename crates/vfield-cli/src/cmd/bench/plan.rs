@@ -294,32 +294,27 @@ fn data_jobs(p: &Profile, src: &Sources, jobs: &mut Vec<Job>) -> Data {
     };
     let seed = |k: &str| SIM_SEEDS.iter().find(|(n, _)| *n == k).map_or(0, |(_, s)| *s);
     let (kitti, a) = sim("kitti", p.kitti_frames, seed("kitti"), &src.kitti);
-    let (crashd_root, b) = sim("crashd", p.crashd_scenes, seed("crashd"), &None);
+    // A given CrashD set is not rendered; a native one is converted by a job (after the rendered sets).
+    let (crashd_root, b) = sim("crashd", p.crashd_scenes, seed("crashd"), &src.crashd);
     let (waymo, c) = sim("waymo", p.waymo_frames, seed("waymo"), &src.waymo);
     names.extend([a, b, c].into_iter().flatten());
     let crashd = match &src.crashd {
-        Some(g) => {
-            // The rendered CrashD-like set is not needed then; a native CrashD set is converted by a job.
-            jobs.retain(|j| j.name != "data-crashd");
-            names.retain(|n| n != "data-crashd");
-            if src.crashd_native {
-                let out = job_dir("data-crashd").join("ds");
-                jobs.push(Job {
-                    name: "data-crashd".into(),
-                    deps: Vec::new(),
-                    steps: vec![
-                        // A killed conversion starts again: `vfield convert` refuses a folder that holds files.
-                        Step::Clear { path: out.clone() },
-                        Step::Vfield { args: args(&["convert", "crashd", &s(g), "--out", &s(&out)]), capture: None },
-                    ],
-                    cost: 20.0,
-                });
-                names.push("data-crashd".into());
-                out
-            } else {
-                g.clone()
-            }
+        Some(g) if src.crashd_native => {
+            let out = job_dir("data-crashd").join("ds");
+            jobs.push(Job {
+                name: "data-crashd".into(),
+                deps: Vec::new(),
+                steps: vec![
+                    // A killed conversion starts again: `vfield convert` refuses a folder that holds files.
+                    Step::Clear { path: out.clone() },
+                    Step::Vfield { args: args(&["convert", "crashd", &s(g), "--out", &s(&out)]), capture: None },
+                ],
+                cost: 20.0,
+            });
+            names.push("data-crashd".into());
+            out
         }
+        Some(_) => crashd_root,
         None => crashd_root.join("kitti"),
     };
     Data { kitti, crashd, waymo, jobs: names }
@@ -387,9 +382,7 @@ pub fn jobs(p: &Profile, src: &Sources, rows: &[Row], seeds: u64) -> Result<Vec<
         let device = p.device.as_str();
         // Field banks: the 3D-VField bank in one shard job per variant (the unit `vfield learn --shard` splits),
         // merged; Table 5's other variants (one variant each: their ASR, and the no-learn row's bank).
-        let mut bank_jobs = Vec::new();
         let full = table5_bank("full", seed);
-        let cfg_path = job_dir(&full.0).join("learn.toml");
         let mut shard_jobs = Vec::new();
         for i in 0..p.variants {
             let name = format!("fields-s{seed}-{i}of{}", p.variants);
@@ -430,13 +423,9 @@ pub fn jobs(p: &Profile, src: &Sources, rows: &[Row], seeds: u64) -> Result<Vec<
         jobs.push(Job {
             name: full.0.clone(),
             deps: shard_jobs,
-            steps: vec![
-                Step::Text { path: cfg_path, text: learn_toml(p, "full", p.variants, seed) },
-                Step::Vfield { args: merge, capture: None },
-            ],
+            steps: vec![Step::Vfield { args: merge, capture: None }],
             cost: 0.5,
         });
-        bank_jobs.push(full.clone());
         for variant in TABLE5.iter().filter(|v| **v != "full") {
             let (name, path) = table5_bank(variant, seed);
             let cfg = job_dir(&name).join("learn.toml");
@@ -465,7 +454,6 @@ pub fn jobs(p: &Profile, src: &Sources, rows: &[Row], seeds: u64) -> Result<Vec<
                 ],
                 cost: if *variant == "no-learn" { 1.0 } else { train_cost * 0.15 },
             });
-            bank_jobs.push((name, path));
         }
         // Training every row.
         for id in &row_ids {
@@ -632,11 +620,12 @@ pub fn jobs(p: &Profile, src: &Sources, rows: &[Row], seeds: u64) -> Result<Vec<
             attacks.push(((*method).to_string(), a, vec![standard_job.clone()]));
         }
         if needs_bank || rows.iter().any(|r| r.id == "no-learn") {
-            for (variant, (job, bank)) in TABLE5.iter().zip(&bank_jobs_in_table5_order(&bank_jobs)) {
+            for variant in TABLE5 {
+                let (job, bank) = table5_bank(variant, seed);
                 attacks.push((
                     format!("field-{variant}"),
-                    vec!["--bank".to_string(), s(bank)],
-                    vec![standard_job.clone(), job.clone()],
+                    vec!["--bank".to_string(), s(&bank)],
+                    vec![standard_job.clone(), job],
                 ));
             }
         }
@@ -710,18 +699,6 @@ fn topological(mut rest: Vec<Job>) -> Result<Vec<Job>> {
         out.push(j);
     }
     Ok(out)
-}
-
-fn bank_jobs_in_table5_order(banks: &[(String, PathBuf)]) -> Vec<(String, PathBuf)> {
-    // `banks` holds full first, then the others in TABLE5 order without full.
-    let mut out = Vec::new();
-    for v in TABLE5 {
-        let want = if v == "full" { "bank-s".to_string() } else { format!("bank-{v}-s") };
-        if let Some(b) = banks.iter().find(|(n, _)| n.starts_with(&want)) {
-            out.push(b.clone());
-        }
-    }
-    out
 }
 
 /// Drops the jobs nothing needs: banks and datasets that no evaluation, attack, figure or training run of the asked

@@ -317,12 +317,13 @@ pub fn markdown(plan: &Plan, recs: &[Record], figures: &[(String, PathBuf)]) -> 
         md.push('\n');
     };
     header(&mut md);
+    // The standard row's cells, which every other row is compared with.
+    let bases: Vec<_> = COLUMNS.iter().map(|c| summary(&cell(recs, "standard", c))).collect();
     for r in &plan.rows {
         let _ = write!(md, "| {} |", r.label);
-        for c in &COLUMNS {
+        for (c, base) in COLUMNS.iter().zip(&bases) {
             let here = summary(&cell(recs, r.id, c));
-            let base = summary(&cell(recs, "standard", c));
-            let text = match (&here, &base) {
+            let text = match (&here, base) {
                 (Some((m, sd, t)), Some((bm, bsd, _))) if plan.seeds > 1 && r.id != "standard" => {
                     if (m - bm).abs() > 2.0 * sd.max(*bsd) && sd.max(*bsd) > 0.0 {
                         format!("**{t}**")
@@ -357,10 +358,10 @@ pub fn markdown(plan: &Plan, recs: &[Record], figures: &[(String, PathBuf)]) -> 
     // The domain gap of the standard detector.
     let _ = writeln!(md, "## The domain gap of the standard detector\n");
     md.push_str("| set | Car 3D AP R40 | vs KITTI mod. |\n|---|---:|---:|\n");
-    let base = summary(&cell(recs, "standard", &COLUMNS[1]));
+    let base = &bases[1];
     for (i, c) in COLUMNS.iter().enumerate().filter(|(i, _)| [1usize, 4, 5, 6, 7, 8].contains(i)) {
-        if let Some((m, _, t)) = summary(&cell(recs, "standard", c)) {
-            let gap = match (&base, i) {
+        if let Some((m, _, t)) = &bases[i] {
+            let gap = match (base, i) {
                 (_, 1) => "-".to_string(),
                 (Some((b, _, _)), _) => format!("{:+.2}", m - b),
                 (None, _) => "-".to_string(),
