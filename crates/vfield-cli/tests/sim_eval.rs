@@ -149,14 +149,14 @@ fn simulated_waymo_reads_through_the_transfer_transform() {
     use crashd_io::waymo::{TransferTransform, WaymoDir, WaymoOptions};
     let tmp = tempfile::tempdir().unwrap();
     let out = tmp.path().join("waymo");
-    // 12 frames rather than the smoke profile's 4, so that more than 40 cars are in the crop.
-    sim("waymo", &["--frames", "12"], &out);
+    // 24 frames rather than the smoke profile's 4, so that more than 40 cars are in the crop.
+    sim("waymo", &["--frames", "24"], &out);
     let manifest = std::fs::read_to_string(out.join("vfield-manifest.json")).unwrap();
-    assert!(manifest.contains("vfield sim waymo --frames 12 --seed 4"), "{manifest}");
+    assert!(manifest.contains("vfield sim waymo --frames 24 --seed 4"), "{manifest}");
     let dir =
         WaymoDir::open(&out, WaymoOptions { transfer: Some(TransferTransform::default()), ..WaymoOptions::default() })
             .unwrap();
-    assert_eq!(dir.len(), 12);
+    assert_eq!(dir.len(), 24);
     let mut cars = 0;
     let frames: Vec<EvalFrame> = (0..dir.len())
         .map(|i| {

@@ -22,6 +22,9 @@ pub enum GroundStyle {
         asphalt_albedo: f32,
         /// Albedo beyond the road (dirt, grass, gravel).
         verge_albedo: f32,
+        /// A cross street, if the scene has a junction: asphalt for `|along - along_m| <= half_width_m` at any
+        /// lateral offset, without lane lines.
+        cross: Option<CrossStreet>,
     },
     /// A parking lot: asphalt everywhere with a grid of bay lines.
     Lot {
@@ -30,6 +33,23 @@ pub enum GroundStyle {
         /// Bay width, metres.
         bay_m: f64,
     },
+}
+
+/// A street crossing the main one at right angles.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct CrossStreet {
+    /// Position of its centre line along the main street, metres from the main street's origin.
+    pub along_m: f64,
+    /// Half its paved width, metres.
+    pub half_width_m: f64,
+}
+
+impl CrossStreet {
+    /// Whether the stretch `[u0, u1]` along the main street meets the cross street widened by `margin_m`.
+    #[must_use]
+    pub fn meets(&self, u0: f64, u1: f64, margin_m: f64) -> bool {
+        u1 > self.along_m - self.half_width_m - margin_m && u0 < self.along_m + self.half_width_m + margin_m
+    }
 }
 
 /// The ground height field `z(x, y)` in the LiDAR frame.
@@ -172,12 +192,23 @@ impl Ground {
     #[must_use]
     pub fn surface(&self, x: f64, y: f64) -> Surface {
         match &self.style {
-            GroundStyle::Street { dir_rad, origin_xy, half_width_m, lane_width_m, asphalt_albedo, verge_albedo } => {
+            GroundStyle::Street {
+                dir_rad,
+                origin_xy,
+                half_width_m,
+                lane_width_m,
+                asphalt_albedo,
+                verge_albedo,
+                cross,
+            } => {
                 let (s, c) = dir_rad.sin_cos();
                 let (dx, dy) = (x - origin_xy[0], y - origin_xy[1]);
                 let along = c * dx + s * dy;
                 let lateral = -s * dx + c * dy;
                 if lateral.abs() > *half_width_m {
+                    if cross.is_some_and(|x| (along - x.along_m).abs() <= x.half_width_m) {
+                        return Surface::new(Material::Asphalt, *asphalt_albedo);
+                    }
                     // Unpaved: patchy albedo.
                     let n = noise::value3(self.seed ^ 0x77, x * 0.5, y * 0.5, 0.0) as f32;
                     return Surface::new(Material::Concrete, (verge_albedo + 0.08 * n).clamp(0.05, 0.9));

@@ -4,11 +4,12 @@
 
 use nalgebra::Vector3;
 use vfield_geom::Box3;
+use vfield_geom::rng::SplitMix64;
 
 use crate::car::{self, CarModel, CarShape, VehicleMix};
 use crate::clutter;
 use crate::damage::{Damage, DamageKind, Severity};
-use crate::ground::{Ground, GroundStyle};
+use crate::ground::{CrossStreet, Ground, GroundStyle};
 use crate::mesh::{Material, Mesh, Surface};
 use crate::noise;
 use crate::sensor::{KITTI_MOUNT_HEIGHT_M, WAYMO_VEHICLE_FROM_SENSOR_M};
@@ -210,6 +211,25 @@ struct RoadFrame {
     dir: f64,
 }
 
+/// Parking along one curb: a strip `depth_m` deep, cars parallel to the road (`angle_rad` `None`) or in bays at
+/// `angle_rad` to it (angled or perpendicular parking).
+#[derive(Debug, Clone, Copy)]
+struct Parking {
+    depth_m: f64,
+    angle_rad: Option<f64>,
+}
+
+impl Parking {
+    /// None (40 %), parallel (48 %, a 2.2 m lane) or bays at 40-90 degrees (12 %, 5.5 m deep).
+    fn draw(rng: &mut SplitMix64) -> Self {
+        match rng.next_f64() {
+            u if u < 0.48 => Self { depth_m: 2.2, angle_rad: None },
+            u if u < 0.6 => Self { depth_m: 5.5, angle_rad: Some(rng.uniform(40f64, 90.0).to_radians()) },
+            _ => Self { depth_m: 0.0, angle_rad: None },
+        }
+    }
+}
+
 impl RoadFrame {
     fn xy(self, u: f64, v: f64) -> [f64; 2] {
         let (s, c) = self.dir.sin_cos();
@@ -231,8 +251,20 @@ pub fn street_scene_in(seed: u64, cfg: &StreetConfig, domain: &StreetDomain) -> 
     let lanes = [1usize, 2, 2, 2, 2, 3, 3, 4][rng.below(8)];
     let lane_w = rng.uniform(domain.lane_width_m.0, domain.lane_width_m.1);
     let ego_lane = rng.below(lanes.div_ceil(2));
-    let park_r = if rng.next_f64() < 0.6 { 2.2 } else { 0.0 };
-    let park_l = if rng.next_f64() < 0.6 { 2.2 } else { 0.0 };
+    let parking_r = Parking::draw(&mut rng);
+    let parking_l = Parking::draw(&mut rng);
+    let (park_r, park_l) = (parking_r.depth_m, parking_l.depth_m);
+    // A junction ahead in some scenes: a cross street at right angles, a gap in the frontage on both sides, and
+    // cars crossing or turning on it, so that the sensor sees cars at every heading, as in the KITTI drives.
+    let cross = if rng.next_f64() < 0.5 {
+        Some(CrossStreet { along_m: rng.uniform(8.0, 36.0), half_width_m: rng.uniform(3.5, 7.0) })
+    } else {
+        None
+    };
+    // Where a stretch `[u0, u1]` of frontage would reach into the cross street: the first free `u` past it.
+    let past_cross = |u0: f64, u1: f64, margin: f64| {
+        cross.filter(|x| x.meets(u0, u1, margin)).map(|x| x.along_m + x.half_width_m + margin)
+    };
     let v_right = -(ego_lane as f64 * lane_w + 0.5 * lane_w) - park_r;
     let v_left = v_right + park_r + lanes as f64 * lane_w + park_l;
     let v_mid = 0.5 * (v_right + v_left);
@@ -251,6 +283,7 @@ pub fn street_scene_in(seed: u64, cfg: &StreetConfig, domain: &StreetDomain) -> 
             lane_width_m: lane_w,
             asphalt_albedo: rng.uniform(0.12, 0.26) as f32,
             verge_albedo: rng.uniform(0.2, 0.45) as f32,
+            cross,
         },
     };
     // Scene type: 0 city (dense buildings), 1 residential (gardens, trees), 2 rural road (vegetation).
@@ -273,7 +306,16 @@ pub fn street_scene_in(seed: u64, cfg: &StreetConfig, domain: &StreetDomain) -> 
             let mut u = u_range.0;
             while u < u_range.1 {
                 let mut m = Mesh::new();
-                let (u0, u1) = (u, (u + 40.0).min(u_range.1));
+                let (u0, mut u1) = (u, (u + 40.0).min(u_range.1));
+                if let Some(x) = cross.filter(|x| x.meets(u0, u1, 0.0)) {
+                    // The sidewalk stops at the cross street and goes on beyond it.
+                    let (lo, hi) = (x.along_m - x.half_width_m, x.along_m + x.half_width_m);
+                    if u0 >= lo {
+                        u = hi;
+                        continue;
+                    }
+                    u1 = lo;
+                }
                 let (va, vb) = (edge, edge + side * sidewalk);
                 let (vlo, vhi) = (va.min(vb), va.max(vb));
                 let c = road.xy(0.5 * (u0 + u1), 0.5 * (vlo + vhi));
@@ -298,6 +340,10 @@ pub fn street_scene_in(seed: u64, cfg: &StreetConfig, domain: &StreetDomain) -> 
                 let depth = rng.uniform(8.0, 15.0);
                 let h = if kind == 0 { rng.uniform(6.0, 22.0) } else { rng.uniform(4.0, 10.0) };
                 let setback = rng.uniform(0.0, if kind == 0 { 1.0 } else { 4.0 });
+                if let Some(next) = past_cross(u, u + l, 1.0) {
+                    u = next;
+                    continue;
+                }
                 let v = front + side * (setback + 0.5 * depth);
                 let c = road.xy(u + 0.5 * l, v);
                 let mut m = clutter::building(l, depth, h, &mut rng);
@@ -306,6 +352,10 @@ pub fn street_scene_in(seed: u64, cfg: &StreetConfig, domain: &StreetDomain) -> 
                 u += l + rng.uniform(0.0, 4.0);
             } else if pick < p_building + p_wall {
                 let l = rng.uniform(6.0, 25.0);
+                if let Some(next) = past_cross(u, u + l, 1.0) {
+                    u = next;
+                    continue;
+                }
                 let c = road.xy(u + 0.5 * l, front);
                 let mut m = clutter::wall(l, rng.uniform(0.1, 0.3), rng.uniform(0.6, 2.2), &mut rng);
                 m.place(road.dir, [c[0], c[1], ground.height(c[0], c[1]).0]);
@@ -313,6 +363,10 @@ pub fn street_scene_in(seed: u64, cfg: &StreetConfig, domain: &StreetDomain) -> 
                 u += l + rng.uniform(0.0, 3.0);
             } else if pick < p_building + p_wall + p_green {
                 let l = rng.uniform(6.0, 25.0);
+                if let Some(next) = past_cross(u, u + l, 3.0) {
+                    u = next;
+                    continue;
+                }
                 let mut du = 0.0;
                 while du < l {
                     let v = front + side * rng.uniform(0.5, 3.0);
@@ -332,6 +386,10 @@ pub fn street_scene_in(seed: u64, cfg: &StreetConfig, domain: &StreetDomain) -> 
         let v_line = edge + side * if sidewalk > 0.0 { 0.7 } else { 1.5 };
         let mut u = u_range.0 + rng.uniform(0.0, 8.0);
         while tree_line && u < u_range.1 {
+            if let Some(next) = past_cross(u, u, 3.0) {
+                u = next;
+                continue;
+            }
             let c = road.xy(u, v_line + side * rng.uniform(0.0, 0.4));
             let mut m = clutter::tree(&mut rng);
             m.place(rng.uniform(0.0, std::f64::consts::TAU), [c[0], c[1], ground.height(c[0], c[1]).0]);
@@ -341,6 +399,10 @@ pub fn street_scene_in(seed: u64, cfg: &StreetConfig, domain: &StreetDomain) -> 
         }
         let mut u = u_range.0 + rng.uniform(0.0, 20.0);
         while u < u_range.1 {
+            if let Some(next) = past_cross(u, u, 1.0) {
+                u = next;
+                continue;
+            }
             let c = road.xy(u, edge + side * 0.35);
             let mut m = clutter::pole(&mut rng);
             let yaw = road.dir + if side < 0.0 { std::f64::consts::PI } else { 0.0 };
@@ -368,13 +430,16 @@ pub fn street_scene_in(seed: u64, cfg: &StreetConfig, domain: &StreetDomain) -> 
                 let h = rng.uniform(5.0, 20.0);
                 clutter::building(12.0, w, h, &mut rng)
             };
-            m.place(road.dir + std::f64::consts::FRAC_PI_2 * 0.0, [c[0], c[1], ground.height(c[0], c[1]).0]);
+            m.place(road.dir, [c[0], c[1], ground.height(c[0], c[1]).0]);
+            // Cars keep out of it (the car loop draws positions up to 75 m ahead).
+            occupied.push(Box3::new([c[0], c[1], 0.0], [12.0, w, 1.0], road.dir));
             meshes.push(m);
             v += w + rng.uniform(0.0, 6.0);
         }
     }
 
-    // Cars: parked along the curbs and driving in the lanes, without overlap.
+    // Cars: parked along the curbs (parallel or in angled bays), driving in the lanes, and at a junction crossing
+    // or turning, without overlap.
     let n_cars = rng.below(cfg.max_cars + 1);
     let lanes_same = lanes.div_ceil(2);
     for _ in 0..n_cars {
@@ -385,6 +450,7 @@ pub fn street_scene_in(seed: u64, cfg: &StreetConfig, domain: &StreetDomain) -> 
                 domain.vehicles.draw(&mut rng)
             };
             let shape = CarShape::random(model, &mut rng);
+            let at_junction = cross.filter(|_| rng.next_f64() < 0.4);
             let u = rng.uniform(-35.0, 75.0);
             let parked_side = if park_r > 0.0 && park_l > 0.0 {
                 Some(if rng.next_f64() < 0.5 { -1.0 } else { 1.0 })
@@ -395,16 +461,41 @@ pub fn street_scene_in(seed: u64, cfg: &StreetConfig, domain: &StreetDomain) -> 
             } else {
                 None
             };
-            let parked = parked_side.is_some() && rng.next_f64() < 0.6;
-            let (v, yaw) = if let (true, Some(side)) = (parked, parked_side) {
-                let v = if side < 0.0 { v_right + 1.1 } else { v_left - 1.1 };
-                let flip = if rng.next_f64() < 0.75 { 0.0 } else { std::f64::consts::PI };
-                (v + rng.uniform(-0.15, 0.15), road.dir + flip + rng.uniform(-0.05, 0.05))
+            let parked = at_junction.is_none() && parked_side.is_some() && rng.next_f64() < 0.6;
+            let (u, v, yaw) = if let Some(x) = at_junction {
+                if rng.next_f64() < 0.6 {
+                    // Crossing: one lane each way on the cross street, keeping to the right.
+                    let dir = if rng.next_f64() < 0.5 { 1.0 } else { -1.0 };
+                    let u = x.along_m + dir * 0.5 * x.half_width_m + rng.uniform(-0.3, 0.3);
+                    let v = rng.uniform(v_right - 25.0, v_left + 25.0);
+                    (u, v, road.dir + dir * std::f64::consts::FRAC_PI_2 + rng.uniform(-0.05, 0.05))
+                } else {
+                    // Turning in the junction: anywhere between along the road and across it.
+                    let u = x.along_m + rng.uniform(-0.6, 0.6) * x.half_width_m;
+                    let v = rng.uniform(v_right + park_r, v_left - park_l);
+                    let base = if rng.next_f64() < 0.5 { 0.0 } else { std::f64::consts::PI };
+                    let turn = rng.uniform(0.25, 1.3) * if rng.next_f64() < 0.5 { 1.0 } else { -1.0 };
+                    (u, v, road.dir + base + turn)
+                }
+            } else if let (true, Some(side)) = (parked, parked_side) {
+                let parking = if side < 0.0 { parking_r } else { parking_l };
+                let v = if side < 0.0 { v_right + 0.5 * parking.depth_m } else { v_left - 0.5 * parking.depth_m };
+                let v = v + rng.uniform(-0.15, 0.15);
+                if let Some(theta) = parking.angle_rad {
+                    // Nose first into the bay (a fifth backed in): turned off the lane's direction of travel
+                    // towards the curb.
+                    let flip = if rng.next_f64() < 0.8 { 0.0 } else { std::f64::consts::PI };
+                    let base = if side < 0.0 { -theta } else { std::f64::consts::PI - theta };
+                    (u, v, road.dir + base + flip + rng.uniform(-0.05, 0.05))
+                } else {
+                    let flip = if rng.next_f64() < 0.75 { 0.0 } else { std::f64::consts::PI };
+                    (u, v, road.dir + flip + rng.uniform(-0.05, 0.05))
+                }
             } else {
                 let lane = rng.below(lanes);
                 let v = v_right + park_r + (lane as f64 + 0.5) * lane_w + rng.uniform(-0.3, 0.3);
                 let flip = if lane < lanes_same { 0.0 } else { std::f64::consts::PI };
-                (v, road.dir + flip + rng.uniform(-0.03, 0.03))
+                (u, v, road.dir + flip + rng.uniform(-0.03, 0.03))
             };
             let xy = road.xy(u, v);
             let car_seed = rng.next_u64();
@@ -445,7 +536,8 @@ pub fn street_scene_in(seed: u64, cfg: &StreetConfig, domain: &StreetDomain) -> 
                 continue;
             }
             let mut m = clutter::pedestrian(rng.uniform(1.5, 1.95), &mut rng);
-            let z = ground.height(xy[0], xy[1]).0 + if crossing { 0.0 } else { 0.12 };
+            let on_sidewalk = !crossing && !cross.is_some_and(|x| x.meets(u, u, 0.0));
+            let z = ground.height(xy[0], xy[1]).0 + if on_sidewalk { 0.12 } else { 0.0 };
             let b = label_box_of(&m, xy, yaw, z);
             m.place(yaw, [xy[0], xy[1], z]);
             occupied.push(probe);
@@ -619,6 +711,77 @@ mod tests {
                 assert!(outside <= 16, "seed {seed}: {outside} vertices outside the label box");
             }
         }
+    }
+
+    /// Cars in the camera's field of view, seen at every relative rotation: each of 12 bins gets at least 1.5 % of
+    /// them (the paper's fields are learned per bin; a bin with no car gets no field), and the eight bins away
+    /// from end-on views (seen from behind or ahead) hold at least a fifth. Most cars still go along the road, as
+    /// in KITTI. Measured: [17, 20, 11, 29, 32, 138, 158, 15, 34, 31, 38, 136] over 160 scenes.
+    #[test]
+    fn street_cars_face_the_sensor_at_every_relative_rotation() {
+        let bins = vfield_geom::Bins::relative_rotation(12);
+        let mut counts = [0usize; 12];
+        for seed in 0..160 {
+            let s = street_scene(seed, &StreetConfig::default());
+            for o in s.objects.iter().filter(|o| o.class == ObjectClass::Car) {
+                let c = o.box3.center;
+                if c.x > 3.0 && c.y.atan2(c.x).abs() < 40f64.to_radians() && c.x.hypot(c.y) < 60.0 {
+                    counts[bins.bin_of(&o.box3, &Point3::origin(), 100)] += 1;
+                }
+            }
+        }
+        let total: usize = counts.iter().sum();
+        assert!(total > 400, "{total} cars in view");
+        for (g, &n) in counts.iter().enumerate() {
+            assert!(n * 200 >= 3 * total, "bin {g}: {n} of {total} ({counts:?})");
+        }
+        let oblique: usize = [1, 2, 3, 4, 7, 8, 9, 10].iter().map(|&g| counts[g]).sum();
+        assert!(oblique * 5 >= total, "{oblique} of {total} oblique ({counts:?})");
+    }
+
+    /// Cars stand clear of buildings and walls, also where a cross street cuts the frontage.
+    #[test]
+    fn street_cars_stand_clear_of_buildings_and_walls() {
+        let mut junctions = 0;
+        for seed in 0..40 {
+            let s = street_scene(seed, &StreetConfig::default());
+            let ground = s.world.ground.as_ref().unwrap();
+            let GroundStyle::Street { dir_rad, cross, .. } = ground.style else { panic!("a street") };
+            junctions += usize::from(cross.is_some());
+            let (sn, cs) = dir_rad.sin_cos();
+            let cars: Vec<&SceneObject> = s.objects.iter().filter(|o| o.class == ObjectClass::Car).collect();
+            let objects: Vec<usize> = s.objects.iter().map(|o| o.instance).collect();
+            for (i, inst) in s.world.instances().iter().enumerate() {
+                let m = &inst.mesh;
+                let facade = m.surfaces.iter().any(|f| f.material == Material::Facade);
+                let (lo_z, hi_z) = m.vertices.iter().fold((f32::MAX, f32::MIN), |(a, b), v| (a.min(v[2]), b.max(v[2])));
+                let wall = m.surfaces.iter().all(|f| f.material == Material::Concrete) && hi_z - lo_z > 0.5;
+                if objects.contains(&i) || !(facade || wall) {
+                    continue;
+                }
+                // The road-frame bounding box of the building or wall (both are placed along the road).
+                let (mut lo, mut hi) = ([f64::MAX; 2], [f64::MIN; 2]);
+                for v in &m.vertices {
+                    let (x, y) = (f64::from(v[0]), f64::from(v[1]));
+                    let r = [cs * x + sn * y, -sn * x + cs * y];
+                    for k in 0..2 {
+                        lo[k] = lo[k].min(r[k]);
+                        hi[k] = hi[k].max(r[k]);
+                    }
+                }
+                let (cu, cv) = (0.5 * (lo[0] + hi[0]), 0.5 * (lo[1] + hi[1]));
+                let center = [cs * cu - sn * cv, sn * cu + cs * cv, 0.0];
+                let footprint = Box3::new(center, [hi[0] - lo[0], hi[1] - lo[1], 1.0], dir_rad);
+                for car in &cars {
+                    assert!(
+                        !bev_overlap(&car.box3, &footprint, 0.0),
+                        "seed {seed}: a car in a building or wall {:?}",
+                        car.box3
+                    );
+                }
+            }
+        }
+        assert!(junctions >= 10, "{junctions} junctions in 40 scenes");
     }
 
     #[test]
