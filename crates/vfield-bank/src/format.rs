@@ -27,14 +27,25 @@ pub fn to_bytes(tensors: &[Tensor32], metadata: &BTreeMap<String, String>) -> Ve
     order.sort_by(|a, b| a.name.cmp(&b.name));
     // The header as the safetensors crate writes it (`__metadata__` first, then each tensor's `dtype`, `shape`,
     // `data_offsets` in that order), with the metadata keys sorted.
-    let mut text = format!("{{\"__metadata__\":{}", json(metadata));
+    let mut text = String::from("{\"__metadata__\":{");
+    for (i, (k, v)) in metadata.iter().enumerate() {
+        if i > 0 {
+            text.push(',');
+        }
+        push_json_string(&mut text, k);
+        text.push(':');
+        push_json_string(&mut text, v);
+    }
+    text.push('}');
     let mut offset = 0usize;
     for t in &order {
         let n = 4 * t.data.len();
+        text.push(',');
+        push_json_string(&mut text, &t.name);
+        let shape: Vec<String> = t.shape.iter().map(usize::to_string).collect();
         text.push_str(&format!(
-            ",{}:{{\"dtype\":\"F32\",\"shape\":{},\"data_offsets\":[{offset},{}]}}",
-            json(&t.name),
-            json(&t.shape),
+            ":{{\"dtype\":\"F32\",\"shape\":[{}],\"data_offsets\":[{offset},{}]}}",
+            shape.join(","),
             offset + n
         ));
         offset += n;
@@ -53,9 +64,25 @@ pub fn to_bytes(tensors: &[Tensor32], metadata: &BTreeMap<String, String>) -> Ve
     out
 }
 
-/// JSON text of a header value (strings, maps of strings and shapes cannot fail to serialise).
-fn json<T: serde::Serialize + ?Sized>(v: &T) -> String {
-    serde_json::to_string(v).unwrap_or_default()
+/// Appends `s` as a JSON string, escaped as serde_json escapes it (`"` and `\`; `\b \t \n \f \r`; other control
+/// characters as `\u00xx`; everything else as is), so the header is the one the safetensors crate writes. Written
+/// out rather than through a serialiser so that no error can turn into an empty or partial header.
+fn push_json_string(out: &mut String, s: &str) {
+    out.push('"');
+    for c in s.chars() {
+        match c {
+            '"' => out.push_str("\\\""),
+            '\\' => out.push_str("\\\\"),
+            '\u{8}' => out.push_str("\\b"),
+            '\t' => out.push_str("\\t"),
+            '\n' => out.push_str("\\n"),
+            '\u{c}' => out.push_str("\\f"),
+            '\r' => out.push_str("\\r"),
+            c if u32::from(c) < 0x20 => out.push_str(&format!("\\u{:04x}", u32::from(c))),
+            c => out.push(c),
+        }
+    }
+    out.push('"');
 }
 
 /// Reads a safetensors buffer: its metadata and every tensor, which must be f32. `path` names the file in errors.
@@ -153,5 +180,25 @@ mod tests {
         bad[9] = b'#';
         assert!(matches!(from_bytes(&bad, Path::new("x")), Err(BankError::Format { .. })));
         assert!(matches!(from_bytes(&[1, 2], Path::new("x")), Err(BankError::Format { .. })));
+    }
+
+    proptest::proptest! {
+        /// Header strings are escaped exactly as serde_json (and so the safetensors crate) escapes them, and read
+        /// back unchanged.
+        #[test]
+        fn header_strings_are_escaped_as_serde_json_escapes_them(
+            key in "[\\x00-\\x7f\u{e9}\u{2028}\u{1f600}]{0,12}",
+            value in "\\PC{0,12}|[\\x00-\\x1f\"\\\\]{0,12}",
+        ) {
+            let mut ours = String::new();
+            push_json_string(&mut ours, &value);
+            proptest::prop_assert_eq!(&ours, &serde_json::to_string(&value).unwrap());
+            let m: BTreeMap<String, String> = [(key.clone(), value.clone())].into();
+            let name = format!("t{key}");
+            let t = [Tensor32 { name: name.clone(), shape: vec![1], data: vec![0.25] }];
+            let (meta, back) = from_bytes(&to_bytes(&t, &m), Path::new("x")).unwrap();
+            proptest::prop_assert_eq!(meta.get(&key), Some(&value));
+            proptest::prop_assert_eq!(&back[0].name, &name);
+        }
     }
 }
