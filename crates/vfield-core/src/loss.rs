@@ -35,17 +35,34 @@ pub struct AdvLoss {
 
 /// The weight of each relevant proposal: `(index into records, IoU3D with the deformed object of its frame it
 /// overlaps most)`, for records of `spec.class` that overlap some object of `targets[frame]` at all.
+///
+/// Each frame's candidates and targets are prepared once and compared as a matrix (`iou_3d_matrix`, bitwise
+/// `iou_3d` of each pair, far pairs rejected before the clip): with an untrained detector every anchor counts,
+/// 107,136 of them a frame on the kitti profile.
 #[must_use]
 pub fn weights(records: &[AnchorProposal], targets: &[Vec<Box3>], spec: &AdvLossSpec) -> Vec<(usize, f64)> {
-    records
+    let candidates: Vec<usize> = records
         .iter()
         .enumerate()
-        .filter(|(_, r)| r.class == spec.class && r.score >= spec.min_score)
-        .filter_map(|(i, r)| {
-            let best = targets.get(r.frame)?.iter().map(|t| vfield_geom::iou_3d(t, &r.box3)).fold(0.0, f64::max);
-            (best > 0.0).then_some((i, best))
+        .filter(|(_, r)| {
+            r.class == spec.class && r.score >= spec.min_score && targets.get(r.frame).is_some_and(|t| !t.is_empty())
         })
-        .collect()
+        .map(|(i, _)| i)
+        .collect();
+    let mut best = vec![0.0f64; candidates.len()];
+    // Runs of one frame (records come frame by frame, but any order is handled).
+    let mut start = 0;
+    while start < candidates.len() {
+        let frame = records[candidates[start]].frame;
+        let end = start + candidates[start..].iter().take_while(|&&i| records[i].frame == frame).count();
+        let boxes: Vec<Box3> = candidates[start..end].iter().map(|&i| records[i].box3).collect();
+        let m = vfield_geom::iou_3d_matrix(&boxes, &targets[frame]);
+        for (row, b) in best[start..end].iter_mut().enumerate() {
+            *b = m.row(row).iter().copied().fold(0.0, f64::max);
+        }
+        start = end;
+    }
+    candidates.into_iter().zip(best).filter(|&(_, b)| b > 0.0).collect()
 }
 
 /// `L_adv` of a forward pass whose frames deformed the objects `targets[frame]` (their ground-truth boxes).
@@ -103,6 +120,53 @@ mod tests {
         }
         fn predict(&self, _: &PointBatch<'_>) -> Result<Vec<Vec<Detection>>, DetectError> {
             Ok(Vec::new())
+        }
+    }
+
+    proptest::proptest! {
+        /// The prepared, per-frame matrix gives the weights of the definition, bit for bit: every record of the
+        /// class above the threshold, its best `iou_3d` over its frame's targets, kept when positive; frames in
+        /// any order, frames without targets or beyond the list.
+        #[test]
+        fn weights_match_the_definition(
+            raw in proptest::collection::vec(
+                (0usize..4, 0usize..2, 0.0f32..1.0, -6.0f64..6.0, -3.0f64..3.0, 2.0f64..5.0, 0.0f64..3.2),
+                0..60,
+            ),
+            cars in proptest::collection::vec((0usize..3, -6.0f64..6.0, -3.0f64..3.0, 0.0f64..3.2), 0..6),
+            min_score in 0.0f32..0.5,
+        ) {
+            let records: Vec<AnchorProposal> = raw
+                .iter()
+                .enumerate()
+                .map(|(anchor, &(frame, class, score, x, y, l, yaw))| AnchorProposal {
+                    frame,
+                    anchor,
+                    class,
+                    score,
+                    box3: Box3::new([x, y, -1.0], [l, 1.8, 1.5], yaw),
+                })
+                .collect();
+            let mut targets = vec![Vec::new(); 3];
+            for &(frame, x, y, yaw) in &cars {
+                targets[frame].push(Box3::new([x, y, -0.8], [4.0, 1.7, 1.6], yaw));
+            }
+            let spec = AdvLossSpec { min_score, class: 0 };
+            let want: Vec<(usize, f64)> = records
+                .iter()
+                .enumerate()
+                .filter(|(_, r)| r.class == spec.class && r.score >= spec.min_score)
+                .filter_map(|(i, r)| {
+                    let best = targets.get(r.frame)?.iter().map(|t| vfield_geom::iou_3d(t, &r.box3)).fold(0.0, f64::max);
+                    (best > 0.0).then_some((i, best))
+                })
+                .collect();
+            let got = weights(&records, &targets, &spec);
+            proptest::prop_assert_eq!(got.len(), want.len());
+            for (g, w) in got.iter().zip(&want) {
+                proptest::prop_assert_eq!(g.0, w.0);
+                proptest::prop_assert_eq!(g.1.to_bits(), w.1.to_bits());
+            }
         }
     }
 

@@ -257,23 +257,30 @@ fn scale_shift_forward(x: &FlexTensor, scale: &FlexTensor, shift: &FlexTensor) -
 }
 
 /// The input, scale and shift gradients of `max(0, x s + t)`.
+/// The gradients of `scale_shift_relu` with respect to the input and, when `params` (a parameter is tracked:
+/// not so in a frozen network, whose scale and shift come from running statistics), the scale and the shift;
+/// without them the pass over the input for their sums is skipped.
 fn scale_shift_backward(
     x: &FlexTensor,
     dy: &FlexTensor,
     scale: &[f32],
     shift: &[f32],
-) -> (FlexTensor, FlexTensor, FlexTensor) {
+    params: bool,
+) -> (FlexTensor, Option<(FlexTensor, FlexTensor)>) {
     let l = Layout3::of(x);
     with_values(x, |xv| {
         with_values(dy, |dv| {
             let zero = vec![0.0; l.c];
             let a = Affine { center: &zero, scale, offset: shift };
-            let (sum_dz, sum_dzx) = masked_sums(xv, dv, l, a);
+            let sums = params.then(|| {
+                let (sum_dz, sum_dzx) = masked_sums(xv, dv, l, a);
+                (f32_tensor(sum_dzx, [l.c]), f32_tensor(sum_dz, [l.c]))
+            });
             let dx = input_grad(xv, dv, l, |c| {
                 let (m, s, t) = a.of(c);
                 move |v, d| if (v - m) * s + t > 0.0 { d * s } else { 0.0 }
             });
-            (f32_tensor(dx, x.shape()), f32_tensor(sum_dzx, [l.c]), f32_tensor(sum_dz, [l.c]))
+            (f32_tensor(dx, x.shape()), sums)
         })
     })
 }
@@ -342,10 +349,16 @@ impl<C: CheckpointStrategy> BatchNormRelu for Autodiff<Flex, C> {
                 let [node_x, node_scale, node_shift] = ops.parents;
                 let dy = grads.consume::<Flex>(&ops.node);
                 let (x, scale, shift) = ops.state;
-                let (dx, dscale, dshift) = scale_shift_backward(&x, &dy, &scale, &shift);
-                for (node, grad) in [(node_x, dx), (node_scale, dscale), (node_shift, dshift)] {
-                    if let Some(node) = node {
-                        grads.register::<Flex>(node.id, grad);
+                let params = node_scale.is_some() || node_shift.is_some();
+                let (dx, sums) = scale_shift_backward(&x, &dy, &scale, &shift, params);
+                if let Some(node) = node_x {
+                    grads.register::<Flex>(node.id, dx);
+                }
+                if let Some((dscale, dshift)) = sums {
+                    for (node, grad) in [(node_scale, dscale), (node_shift, dshift)] {
+                        if let Some(node) = node {
+                            grads.register::<Flex>(node.id, grad);
+                        }
                     }
                 }
             }
@@ -515,7 +528,10 @@ mod tests {
         let x = Tensor::<4>::random([2, 4, 3, 5], Distribution::Normal(0.0, 1.0), &device).require_grad();
         let g = probe(batch_norm_relu(&norm, x.clone())).backward();
         assert_eq!(before, (values(norm.running_mean.value()), values(norm.running_var.value())));
-        assert!(x.grad(&g).is_some());
         assert!(norm.gamma.grad(&g).is_none());
+        // The input's gradient is burn's (the frozen backward skips the parameters' sums, not the input's).
+        let x_ref = x.clone().detach().require_grad();
+        let g_ref = probe(relu(norm.forward(x_ref.clone()))).backward();
+        check("frozen: input grad", &values(x.grad(&g).unwrap()), &values(x_ref.grad(&g_ref).unwrap()), 1e-5);
     }
 }
