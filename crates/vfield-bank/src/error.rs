@@ -22,6 +22,12 @@ pub enum BankError {
         /// safetensors' own error.
         source: safetensors::SafeTensorError,
     },
+    /// A path to write a bank or shard to that names no file (it ends in `..`, or is a root or empty).
+    #[error("{path}: names no file to write")]
+    NoFileName {
+        /// The path given.
+        path: PathBuf,
+    },
     /// A metadata entry is missing or malformed.
     #[error("{path}: {source}")]
     Metadata {

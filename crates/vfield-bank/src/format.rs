@@ -120,21 +120,29 @@ pub fn read_file(path: &Path) -> Result<Vec<u8>, BankError> {
 }
 
 /// Writes `bytes` to `path` atomically: a temporary file beside it, flushed, then renamed over it, so a reader
-/// never sees half a bank and a killed writer leaves the old file (or none).
+/// never sees half a bank and a killed writer leaves the old file (or none). A failed write removes its
+/// temporary file.
 ///
 /// # Errors
-/// [`BankError::Os`] naming the file that failed.
+/// [`BankError::NoFileName`] for a path that names no file (nothing is written); [`BankError::Os`] naming the
+/// file that failed.
 pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), BankError> {
     use std::io::Write;
-    fn os(p: &Path) -> impl FnOnce(std::io::Error) -> BankError + '_ {
-        move |source| BankError::Os { path: p.to_path_buf(), source }
+    let Some(name) = path.file_name() else {
+        return Err(BankError::NoFileName { path: path.to_path_buf() });
+    };
+    let tmp = path.with_file_name(format!(".{}.{}.tmp", name.to_string_lossy(), std::process::id()));
+    let written = std::fs::File::create(&tmp)
+        .and_then(|mut f| f.write_all(bytes).and_then(|()| f.sync_all()))
+        .map_err(|source| BankError::Os { path: tmp.clone(), source })
+        .and_then(|()| {
+            std::fs::rename(&tmp, path).map_err(|source| BankError::Os { path: path.to_path_buf(), source })
+        });
+    if written.is_err() {
+        // Best effort: the error returned is the write's or the rename's, not this one's.
+        let _ = std::fs::remove_file(&tmp);
     }
-    let name = path.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
-    let tmp = path.with_file_name(format!(".{name}.{}.tmp", std::process::id()));
-    let mut f = std::fs::File::create(&tmp).map_err(os(&tmp))?;
-    f.write_all(bytes).and_then(|()| f.sync_all()).map_err(os(&tmp))?;
-    drop(f);
-    std::fs::rename(&tmp, path).map_err(os(path))
+    written
 }
 
 #[cfg(test)]
@@ -180,6 +188,28 @@ mod tests {
         bad[9] = b'#';
         assert!(matches!(from_bytes(&bad, Path::new("x")), Err(BankError::Format { .. })));
         assert!(matches!(from_bytes(&[1, 2], Path::new("x")), Err(BankError::Format { .. })));
+    }
+
+    /// A path that names no file is refused before anything is written; a write that fails (here the rename onto
+    /// a folder that is not empty) names the file and leaves no temporary file behind.
+    #[test]
+    fn atomic_writes_refuse_a_path_without_a_file_name_and_clean_up_after_a_failure() {
+        let dir = tempfile::tempdir().unwrap();
+        let up = dir.path().join("sub").join("..");
+        let e = write_atomic(&up, b"x").unwrap_err();
+        assert!(matches!(&e, BankError::NoFileName { path } if *path == up), "{e}");
+        assert!(e.to_string().ends_with("names no file to write"), "{e}");
+        let busy = dir.path().join("busy.safetensors");
+        std::fs::create_dir(&busy).unwrap();
+        std::fs::write(busy.join("inside"), b"kept").unwrap();
+        let e = write_atomic(&busy, b"x").unwrap_err();
+        assert!(matches!(&e, BankError::Os { path, .. } if *path == busy), "{e}");
+        let mut left: Vec<_> = std::fs::read_dir(dir.path()).unwrap().map(|e| e.unwrap().file_name()).collect();
+        left.sort();
+        assert_eq!(left, vec![std::ffi::OsString::from("busy.safetensors")]);
+        assert_eq!(std::fs::read(busy.join("inside")).unwrap(), b"kept");
+        write_atomic(&dir.path().join("ok.safetensors"), b"bytes").unwrap();
+        assert_eq!(std::fs::read(dir.path().join("ok.safetensors")).unwrap(), b"bytes");
     }
 
     proptest::proptest! {

@@ -49,20 +49,20 @@ pub fn weights(records: &[AnchorProposal], targets: &[Vec<Box3>], spec: &AdvLoss
         })
         .map(|(i, _)| i)
         .collect();
-    let mut best = vec![0.0f64; candidates.len()];
-    // Runs of one frame (records come frame by frame, but any order is handled).
-    let mut start = 0;
-    while start < candidates.len() {
-        let frame = records[candidates[start]].frame;
-        let end = start + candidates[start..].iter().take_while(|&&i| records[i].frame == frame).count();
-        let boxes: Vec<Box3> = candidates[start..end].iter().map(|&i| records[i].box3).collect();
-        let m = vfield_geom::iou_3d_matrix(&boxes, &targets[frame]);
-        for (row, b) in best[start..end].iter_mut().enumerate() {
-            *b = m.row(row).iter().copied().fold(0.0, f64::max);
+    let mut out = Vec::new();
+    // Runs of one frame: records come frame by frame, and a frame split into several runs is still right.
+    for run in candidates.chunk_by(|&a, &b| records[a].frame == records[b].frame) {
+        let boxes: Vec<Box3> = run.iter().map(|&i| records[i].box3).collect();
+        // Column j holds `iou_3d(target, boxes[j])` for every target of the frame.
+        let m = vfield_geom::iou_3d_matrix(&targets[records[run[0]].frame], &boxes);
+        for (j, &i) in run.iter().enumerate() {
+            let best = m.column(j).iter().copied().fold(0.0, f64::max);
+            if best > 0.0 {
+                out.push((i, best));
+            }
         }
-        start = end;
     }
-    candidates.into_iter().zip(best).filter(|&(_, b)| b > 0.0).collect()
+    out
 }
 
 /// `L_adv` of a forward pass whose frames deformed the objects `targets[frame]` (their ground-truth boxes).

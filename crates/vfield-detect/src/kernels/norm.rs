@@ -256,10 +256,9 @@ fn scale_shift_forward(x: &FlexTensor, scale: &FlexTensor, shift: &FlexTensor) -
     (y, scale, shift)
 }
 
-/// The input, scale and shift gradients of `max(0, x s + t)`.
-/// The gradients of `scale_shift_relu` with respect to the input and, when `params` (a parameter is tracked:
-/// not so in a frozen network, whose scale and shift come from running statistics), the scale and the shift;
-/// without them the pass over the input for their sums is skipped.
+/// The gradients of `max(0, x s + t)` (`scale_shift_relu`) with respect to the input and, when `params` (a
+/// parameter is tracked: not so in a frozen network, whose scale and shift come from running statistics), the
+/// scale and the shift; without them the pass over the input for their sums is skipped.
 fn scale_shift_backward(
     x: &FlexTensor,
     dy: &FlexTensor,
