@@ -232,8 +232,7 @@ impl<C: CheckpointStrategy> DenseConv for Autodiff<Flex, C> {
         let (x_tracked, w_tracked) = (x.is_tracked(), weight.is_tracked());
         match DenseConvBackward.prepare::<C>([x.node(), weight.node()]).compute_bound().stateful() {
             OpsKind::Tracked(prep) => {
-                // The first convolution's input (the scattered canvas) is a channels-last view: copied once
-                // here, not again in the backward pass.
+                // An input that is a strided view is copied once here, not again in the backward pass.
                 let x = x.primitive().to_contiguous();
                 let w = weight.into_primitive();
                 let out = forward(&x, w.clone(), g);
@@ -305,15 +304,7 @@ mod tests {
     use burn::nn::conv::Conv2dConfig;
     use burn::tensor::Distribution;
 
-    fn values<const D: usize>(t: Tensor<D>) -> Vec<f32> {
-        t.into_data().try_into_vec().unwrap()
-    }
-
-    fn worst(a: &[f32], b: &[f32]) -> f32 {
-        assert_eq!(a.len(), b.len());
-        let scale = b.iter().fold(1.0f32, |m, v| m.max(v.abs()));
-        a.iter().zip(b).map(|(x, y)| (x - y).abs()).fold(0.0f32, f32::max) / scale
-    }
+    use crate::kernels::tensor::testing::{probe, values, worst};
 
     /// Values and both gradients against `Conv2d::forward` under burn's own autodiff, for strides 1 and 2,
     /// paddings 0 and 1, odd and even sizes.
@@ -337,11 +328,6 @@ mod tests {
                 .with_bias(false)
                 .init(&device);
             let x = Tensor::<4>::random([2, 5, h, w], Distribution::Normal(0.0, 1.0), &device).require_grad();
-            // A weighted sum, so every output has its own gradient.
-            let probe = |y: Tensor<4>| {
-                let m = Tensor::<1, Int>::arange(0..y.dims().iter().product::<usize>() as i64, &device);
-                (y.clone() * m.float().reshape(y.dims()).sin()).sum()
-            };
             let y_ref = conv.forward(x.clone());
             let y = conv2d(&conv, x.clone());
             assert_eq!(y.dims(), y_ref.dims());

@@ -22,3 +22,27 @@ pub(crate) fn with_values<R>(t: &FlexTensor, f: impl FnOnce(&[f32]) -> R) -> R {
 pub(crate) fn on_flex(device: &Device) -> bool {
     matches!(device.clone().inner().as_dispatch(), DispatchDevice::Flex(_))
 }
+
+/// Helpers the kernels' tests share.
+#[cfg(test)]
+pub(crate) mod testing {
+    use burn::prelude::*;
+
+    /// A tensor's values in row-major order.
+    pub(crate) fn values<const D: usize>(t: Tensor<D>) -> Vec<f32> {
+        t.into_data().try_into_vec().unwrap()
+    }
+
+    /// The largest absolute difference between `a` and `b`, relative to `b`'s largest magnitude (at least 1).
+    pub(crate) fn worst(a: &[f32], b: &[f32]) -> f32 {
+        assert_eq!(a.len(), b.len());
+        let scale = b.iter().fold(1.0f32, |m, v| m.max(v.abs()));
+        a.iter().zip(b).map(|(x, y)| (x - y).abs()).fold(0.0f32, f32::max) / scale
+    }
+
+    /// A weighted sum of every value of `y` (weights `sin(i)`), so that each value gets a gradient of its own.
+    pub(crate) fn probe<const D: usize>(y: Tensor<D>) -> Tensor<1> {
+        let m = Tensor::<1, Int>::arange(0..y.dims().iter().product::<usize>() as i64, &y.device());
+        (y.clone() * m.float().reshape(y.dims()).sin()).sum()
+    }
+}

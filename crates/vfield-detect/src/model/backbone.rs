@@ -81,9 +81,16 @@ impl Backbone {
         self.blocks.iter_mut().flat_map(|b| b.convs.iter_mut().map(|c| &mut c.norm).chain([&mut b.up.norm]))
     }
 
-    /// `[B, C, ny, nx]` -> `[B, sum(upsample_channels), ny / s, nx / s]`.
+    /// `[B, C, ny, nx]` -> `[B, sum(upsample_channels), ny / s, nx / s]`: [`Backbone::maps`] concatenated.
     #[must_use]
     pub fn forward(&self, x: Tensor<4>) -> Tensor<4> {
+        Tensor::cat(self.maps(x), 1)
+    }
+
+    /// `[B, C, ny, nx]` -> the upsampled maps, block by block (`[B, upsample_channels[i], ny / s, nx / s]`): what
+    /// [`crate::model::head::Head::forward_maps`] takes without their concatenation.
+    #[must_use]
+    pub fn maps(&self, x: Tensor<4>) -> Vec<Tensor<4>> {
         let mut x = x;
         let mut ups = Vec::with_capacity(self.blocks.len());
         for b in &self.blocks {
@@ -92,21 +99,23 @@ impl Backbone {
             }
             ups.push(batch_norm_relu(&b.up.norm, upsample(&b.up.deconv, x.clone())));
         }
-        Tensor::cat(ups, 1)
+        ups
     }
 }
 
-/// A transposed convolution whose kernel equals its stride and has no padding or bias (the backbone's upsampling)
-/// as one matrix product: each input cell owns an `s x s` block of the output, so
-/// `out[b, o, h s + i, w s + j] = sum_c x[b, c, h, w] W[c, o, i, j]`. The same values as
-/// `ConvTranspose2d::forward` (unit-tested), with the weights of the module, but the backward pass is two matrix
-/// products instead of burn-flex's scalar col2im loop. Other shapes go through the module.
+/// A transposed convolution whose square kernel equals its stride and has no padding or bias (the backbone's
+/// upsampling) as one matrix product: each input cell owns an `s x s` block of the output, so
+/// `out[b, o, h s + i, w s + j] = sum_c x[b, c, h, w] W[c, o, i, j]` ([`crate::kernels::upsample`], on burn-flex
+/// with its own backward pass). The same values as `ConvTranspose2d::forward` (unit-tested), with the weights of
+/// the module, but the backward pass is two matrix products instead of burn-flex's scalar col2im loop. Other
+/// shapes go through the module.
 #[must_use]
 pub fn upsample(deconv: &ConvTranspose2d, x: Tensor<4>) -> Tensor<4> {
     let w = deconv.weight.val();
-    let [cin, cout, kh, kw] = w.dims();
+    let [_, _, kh, kw] = w.dims();
     let stride = deconv.stride;
-    let simple = kh == stride[0]
+    let simple = kh == kw
+        && kh == stride[0]
         && kw == stride[1]
         && deconv.bias.is_none()
         && deconv.groups == 1
@@ -116,11 +125,7 @@ pub fn upsample(deconv: &ConvTranspose2d, x: Tensor<4>) -> Tensor<4> {
     if !simple {
         return deconv.forward(x);
     }
-    let [b, c, h, wd] = x.dims();
-    debug_assert_eq!(c, cin);
-    let rows = x.permute([0, 2, 3, 1]).reshape([b * h * wd, cin]);
-    let y = rows.matmul(w.reshape([cin, cout * kh * kw]));
-    y.reshape([b, h, wd, cout, kh, kw]).permute([0, 3, 1, 4, 2, 5]).reshape([b, cout, h * kh, wd * kw])
+    crate::kernels::upsample::dense_upsample(x, w)
 }
 
 #[cfg(test)]

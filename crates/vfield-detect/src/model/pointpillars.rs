@@ -377,8 +377,7 @@ impl PointPillars {
             };
             scatter(pillar_features, cells, b, g.nx, g.ny)
         };
-        let x = self.backbone.forward(canvas);
-        Ok((self.head.forward(x), inputs.pillars))
+        Ok((self.head.forward_maps(self.backbone.maps(canvas)), inputs.pillars))
     }
 
     /// Targets of every frame of a batch (`gt[b]` the ground truth of frame `b`).
