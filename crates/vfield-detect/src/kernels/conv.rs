@@ -5,7 +5,7 @@
 use burn::backend::autodiff::checkpoint::base::Checkpointer;
 use burn::backend::autodiff::checkpoint::strategy::CheckpointStrategy;
 use burn::backend::autodiff::grads::Gradients;
-use burn::backend::autodiff::ops::{Backward, Ops, OpsKind};
+use burn::backend::autodiff::ops::{Backward, Ops};
 use burn::backend::flex::FlexTensor;
 use burn::backend::ops::FloatTensorOps;
 use burn::backend::tensor::FloatTensor;
@@ -17,6 +17,7 @@ use burn::tensor::{DType, Shape};
 use rayon::prelude::*;
 
 use crate::kernels::gemm::{Matrices, product};
+use crate::kernels::linear::{LinearState, linear_backward, linear_forward};
 use crate::kernels::tensor::{f32_tensor, on_flex, with_values};
 use crate::kernels::winograd;
 
@@ -149,13 +150,13 @@ fn columns(x: &FlexTensor, g: Geom) -> Vec<f32> {
     with_values(x, |x| im2col(x, g))
 }
 
-fn forward(x: &FlexTensor, weight: FlexTensor, g: Geom) -> FlexTensor {
+fn forward(x: &FlexTensor, weight: &FlexTensor, g: Geom) -> FlexTensor {
     if let Some(z) = g.winograd() {
-        return winograd::forward(x, &weight, z);
+        return winograd::forward(x, weight, z);
     }
     let (rows, n) = (g.rows(), g.cols());
     let cols = columns(x, g);
-    let y = with_values(&weight, |w| {
+    let y = with_values(weight, |w| {
         // One weight matrix for every frame.
         let w = Matrices { batch: 0, ..Matrices::row_major(w, g.cout, rows) };
         product(g.b, g.cout, rows, n, w, Matrices::row_major(&cols, rows, n))
@@ -163,21 +164,21 @@ fn forward(x: &FlexTensor, weight: FlexTensor, g: Geom) -> FlexTensor {
     f32_tensor(y, [g.b, g.cout, g.ho, g.wo])
 }
 
-fn weight_grad(x: &FlexTensor, dy: FlexTensor, g: Geom) -> FlexTensor {
+fn weight_grad(x: &FlexTensor, dy: &FlexTensor, g: Geom) -> FlexTensor {
     let (rows, n) = (g.rows(), g.cols());
     let cols = columns(x, g);
-    let per_frame = with_values(&dy, |dy| {
+    let per_frame = with_values(dy, |dy| {
         product(g.b, g.cout, n, rows, Matrices::row_major(dy, g.cout, n), Matrices::row_major(&cols, rows, n).t())
     });
     let dw = Flex::float_sum_dim(f32_tensor(per_frame, [g.b, g.cout, rows]), 0);
     Flex::float_reshape(dw, Shape::new([g.cout, g.cin, g.k, g.k]))
 }
 
-fn input_grad(weight: FlexTensor, dy: FlexTensor, g: Geom) -> FlexTensor {
+fn input_grad(weight: &FlexTensor, dy: &FlexTensor, g: Geom) -> FlexTensor {
     let (rows, n) = (g.rows(), g.cols());
-    let dcols = with_values(&weight, |w| {
+    let dcols = with_values(weight, |w| {
         let w_t = Matrices { batch: 0, ..Matrices::row_major(w, g.cout, rows).t() };
-        with_values(&dy, |dy| product(g.b, rows, g.cout, n, w_t, Matrices::row_major(dy, g.cout, n)))
+        with_values(dy, |dy| product(g.b, rows, g.cout, n, w_t, Matrices::row_major(dy, g.cout, n)))
     });
     f32_tensor(col2im(&dcols, g), [g.b, g.cin, g.h, g.w])
 }
@@ -185,7 +186,7 @@ fn input_grad(weight: FlexTensor, dy: FlexTensor, g: Geom) -> FlexTensor {
 impl DenseConv for Flex {
     fn dense_conv2d(x: FlexTensor, weight: FlexTensor, stride: usize, padding: usize, winograd: bool) -> FlexTensor {
         let g = Geom::new(&x.shape(), &weight.shape(), stride, padding, winograd);
-        forward(&x, weight, g)
+        forward(&x, &weight, g)
     }
 }
 
@@ -201,45 +202,32 @@ impl<C: CheckpointStrategy> DenseConv for Autodiff<Flex, C> {
         struct DenseConvBackward;
 
         impl Backward<Flex, 2> for DenseConvBackward {
-            /// The input (contiguous) when the weight needs a gradient, the weight when the input does.
-            type State = (Option<FlexTensor>, Option<FlexTensor>, Geom);
+            type State = LinearState<Geom>;
 
             fn backward(self, ops: Ops<Self::State, 2>, grads: &mut Gradients, _: &mut Checkpointer) {
-                let [node_x, node_w] = ops.parents;
-                let dy = grads.consume::<Flex>(&ops.node);
-                let (x, w, g) = ops.state;
-                if let Some(z) = g.winograd() {
+                let g = ops.state.2;
+                match g.winograd() {
                     // The output gradient in the transformed domain serves both gradients.
-                    let dm = winograd::output_grad_tiles(&dy, z);
-                    if let (Some(node), Some(x)) = (node_w, x) {
-                        grads.register::<Flex>(node.id, winograd::weight_grad(&x, &dm, z));
-                    }
-                    if let (Some(node), Some(w)) = (node_x, w) {
-                        grads.register::<Flex>(node.id, winograd::input_grad(&w, &dm, z));
-                    }
-                    return;
-                }
-                if let (Some(node), Some(x)) = (node_w, x) {
-                    grads.register::<Flex>(node.id, weight_grad(&x, dy.clone(), g));
-                }
-                if let (Some(node), Some(w)) = (node_x, w) {
-                    grads.register::<Flex>(node.id, input_grad(w, dy, g));
+                    Some(z) => linear_backward(
+                        ops,
+                        grads,
+                        |dy| winograd::output_grad_tiles(&dy, z),
+                        |dm, x| winograd::weight_grad(x, dm, z),
+                        |dm, w| winograd::input_grad(w, dm, z),
+                    ),
+                    None => linear_backward(
+                        ops,
+                        grads,
+                        |dy| dy,
+                        |dy, x| weight_grad(x, dy, g),
+                        |dy, w| input_grad(w, dy, g),
+                    ),
                 }
             }
         }
 
         let g = Geom::new(&x.primitive().shape(), &weight.primitive().shape(), stride, padding, winograd);
-        let (x_tracked, w_tracked) = (x.is_tracked(), weight.is_tracked());
-        match DenseConvBackward.prepare::<C>([x.node(), weight.node()]).compute_bound().stateful() {
-            OpsKind::Tracked(prep) => {
-                // An input that is a strided view is copied once here, not again in the backward pass.
-                let x = x.primitive().to_contiguous();
-                let w = weight.into_primitive();
-                let out = forward(&x, w.clone(), g);
-                prep.finish((w_tracked.then_some(x), x_tracked.then_some(w), g), out)
-            }
-            OpsKind::UnTracked(prep) => prep.finish(forward(x.primitive(), weight.into_primitive(), g)),
-        }
+        linear_forward::<C, _, _>(DenseConvBackward, x, weight, g, |x, w| forward(x, w, g))
     }
 }
 

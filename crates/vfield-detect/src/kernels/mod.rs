@@ -5,6 +5,7 @@
 
 pub mod conv;
 pub(crate) mod gemm;
+pub(crate) mod linear;
 pub mod norm;
 pub(crate) mod tensor;
 pub mod upsample;

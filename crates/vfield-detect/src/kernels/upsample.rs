@@ -15,7 +15,7 @@
 use burn::backend::autodiff::checkpoint::base::Checkpointer;
 use burn::backend::autodiff::checkpoint::strategy::CheckpointStrategy;
 use burn::backend::autodiff::grads::Gradients;
-use burn::backend::autodiff::ops::{Backward, Ops, OpsKind};
+use burn::backend::autodiff::ops::{Backward, Ops};
 use burn::backend::flex::FlexTensor;
 use burn::backend::ops::FloatTensorOps;
 use burn::backend::tensor::FloatTensor;
@@ -25,6 +25,7 @@ use burn::tensor::{DType, Shape};
 use rayon::prelude::*;
 
 use crate::kernels::gemm::{Matrices, product};
+use crate::kernels::linear::{LinearState, linear_backward, linear_forward};
 use crate::kernels::tensor::{f32_tensor, with_values};
 
 /// A transposed convolution with kernel = stride, no padding and no bias, as a backend operation: burn-flex only.
@@ -138,33 +139,22 @@ impl<C: CheckpointStrategy> DenseUpsample for Autodiff<Flex, C> {
         struct DenseUpsampleBackward;
 
         impl Backward<Flex, 2> for DenseUpsampleBackward {
-            /// The input when the weight needs a gradient, the weight when the input does.
-            type State = (Option<FlexTensor>, Option<FlexTensor>, Geom);
+            type State = LinearState<Geom>;
 
             fn backward(self, ops: Ops<Self::State, 2>, grads: &mut Gradients, _: &mut Checkpointer) {
-                let [node_x, node_w] = ops.parents;
-                let dy = grads.consume::<Flex>(&ops.node);
-                let (x, w, g) = ops.state;
-                let dz = output_grad(&dy, g);
-                if let (Some(node), Some(x)) = (node_w, x) {
-                    grads.register::<Flex>(node.id, weight_grad(&x, &dz, g));
-                }
-                if let (Some(node), Some(w)) = (node_x, w) {
-                    grads.register::<Flex>(node.id, input_grad(&w, &dz, g));
-                }
+                let g = ops.state.2;
+                linear_backward(
+                    ops,
+                    grads,
+                    |dy| output_grad(&dy, g),
+                    |dz, x| weight_grad(x, dz, g),
+                    |dz, w| input_grad(w, dz, g),
+                );
             }
         }
 
         let g = Geom::new(&x.primitive().shape(), &weight.primitive().shape());
-        let (x_tracked, w_tracked) = (x.is_tracked(), weight.is_tracked());
-        match DenseUpsampleBackward.prepare::<C>([x.node(), weight.node()]).compute_bound().stateful() {
-            OpsKind::Tracked(prep) => {
-                let (x, w) = (x.primitive().clone(), weight.into_primitive());
-                let out = forward(&x, &w, g);
-                prep.finish((w_tracked.then_some(x), x_tracked.then_some(w), g), out)
-            }
-            OpsKind::UnTracked(prep) => prep.finish(forward(x.primitive(), weight.primitive(), g)),
-        }
+        linear_forward::<C, _, _>(DenseUpsampleBackward, x, weight, g, |x, w| forward(x, w, g))
     }
 }
 

@@ -81,14 +81,9 @@ impl Backbone {
         self.blocks.iter_mut().flat_map(|b| b.convs.iter_mut().map(|c| &mut c.norm).chain([&mut b.up.norm]))
     }
 
-    /// `[B, C, ny, nx]` -> `[B, sum(upsample_channels), ny / s, nx / s]`: [`Backbone::maps`] concatenated.
-    #[must_use]
-    pub fn forward(&self, x: Tensor<4>) -> Tensor<4> {
-        Tensor::cat(self.maps(x), 1)
-    }
-
-    /// `[B, C, ny, nx]` -> the upsampled maps, block by block (`[B, upsample_channels[i], ny / s, nx / s]`): what
-    /// [`crate::model::head::Head::forward_maps`] takes without their concatenation.
+    /// `[B, C, ny, nx]` -> the upsampled maps, block by block (`[B, upsample_channels[i], ny / s, nx / s]`; their
+    /// channel-wise concatenation is the backbone's output): what [`crate::model::head::Head::forward_maps`] takes
+    /// without concatenating them.
     #[must_use]
     pub fn maps(&self, x: Tensor<4>) -> Vec<Tensor<4>> {
         let mut x = x;

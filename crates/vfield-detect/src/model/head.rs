@@ -77,9 +77,10 @@ impl Head {
             .into_iter()
             .chain(self.dir.as_ref().map(|d| (d, self.num_dir_bins)))
             .collect();
-        let widths: Vec<usize> = convs.iter().map(|(c, _)| widths_of(c)).collect();
+        let widths: Vec<usize> = convs.iter().map(|(c, _)| width_of(c)).collect();
         let k: usize = widths.iter().sum();
-        let weight = Tensor::cat(convs.iter().map(|(c, _)| c.weight.val().reshape([widths_of(c), cin])).collect(), 0);
+        let weight =
+            Tensor::cat(convs.iter().zip(&widths).map(|((c, _), &w)| c.weight.val().reshape([w, cin])).collect(), 0);
         let bias = Tensor::cat(convs.iter().map(|(c, _)| bias_of(c)).collect(), 0);
         let mut y = bias.reshape([1, k, 1]);
         let mut c0 = 0;
@@ -106,19 +107,19 @@ impl Head {
 }
 
 /// The output width of a 1x1 convolution.
-fn widths_of(conv: &Conv2d) -> usize {
+fn width_of(conv: &Conv2d) -> usize {
     conv.weight.dims()[0]
 }
 
 /// A 1x1 convolution's bias, zeros where it has none.
 fn bias_of(conv: &Conv2d) -> Tensor<1> {
-    conv.bias.as_ref().map_or_else(|| Tensor::zeros([widths_of(conv)], &conv.weight.device()), Param::val)
+    conv.bias.as_ref().map_or_else(|| Tensor::zeros([width_of(conv)], &conv.weight.device()), Param::val)
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::kernels::tensor::testing::probe;
+    use crate::kernels::tensor::testing::{probe, values};
 
     #[test]
     fn matrix_product_head_equals_conv_then_permute() {
@@ -164,8 +165,7 @@ mod tests {
             }
             let (g, g_ref) = (total.backward(), total_ref.backward());
             let close = |a: Tensor<4>, b: Tensor<4>, what: &str| {
-                let (a, b): (Vec<f32>, Vec<f32>) =
-                    (a.into_data().try_into_vec().unwrap(), b.into_data().try_into_vec().unwrap());
+                let (a, b) = (values(a), values(b));
                 let worst = a.iter().zip(&b).map(|(x, y)| (x - y).abs()).fold(0.0f32, f32::max);
                 assert!(worst < 1e-4, "{what} (dir {dir:?}): off by {worst}");
             };
