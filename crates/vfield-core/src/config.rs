@@ -95,6 +95,10 @@ pub struct LearnConfig {
     pub val_every: usize,
     /// Use at most this many validation frames (0: all).
     pub max_val_frames: usize,
+    /// The ASR logged after each epoch is measured on the first this many validation frames (0: all of them), the
+    /// same frames every epoch so that the curve compares; a variant's final ASR (the bank's `final_asr`) is always
+    /// measured on all of them.
+    pub epoch_val_frames: usize,
     /// Stop a variant when its epoch loss has not fallen by `min_delta` (relative) for this many epochs (0: run
     /// every epoch).
     pub patience: usize,
@@ -118,6 +122,7 @@ impl Default for LearnConfig {
             max_frames: 0,
             val_every: 1,
             max_val_frames: 0,
+            epoch_val_frames: 100,
             patience: 0,
             min_delta: 0.01,
         }

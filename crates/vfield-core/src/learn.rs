@@ -17,7 +17,7 @@ use vfield_geom::rng::SplitMix64;
 use vfield_geom::{Bins, FieldError, FieldIndex, FieldParams, Variant, VectorField};
 
 use crate::adam::{AdamConfig, AdamState};
-use crate::attack::{Asr, asr_of};
+use crate::attack::{asr_between, deformed_frames};
 use crate::config::{Config, ConfigError};
 use crate::loss::{AdvLossSpec, adversarial_loss};
 use crate::scenes::{Scene, grouping_values, plan_scenes};
@@ -87,8 +87,13 @@ pub struct EpochRecord {
     pub proposals: usize,
     /// Seconds the epoch's steps took (without the ASR).
     pub seconds: f64,
-    /// ASR on the validation frames after the epoch, percent, when measured.
+    /// ASR after the epoch on the first `asr_frames` validation frames (`[learn] epoch_val_frames`, the same
+    /// frames every epoch), percent, when measured.
     pub asr: Option<f64>,
+    /// The frames `asr` was measured on (0 when it was not).
+    pub asr_frames: usize,
+    /// ASR on all the validation frames, percent: measured after a variant's last epoch only.
+    pub final_asr: Option<f64>,
 }
 
 /// What a learning run reports as it goes; every method has an empty default.
@@ -300,6 +305,8 @@ struct Setup<'a, D: Detector> {
     val_scenes: Vec<Scene>,
     /// The detector's predictions on the clean validation frames (the ASR's reference), computed once.
     clean: Vec<Vec<vfield_detect::Detection>>,
+    /// The per-epoch ASR's frames: the first this many of `val`.
+    epoch_frames: usize,
     fingerprint: String,
     opts: &'a LearnOptions,
     adam: AdamConfig,
@@ -368,6 +375,8 @@ impl<'a, D: Detector> Setup<'a, D> {
         }
         let vlimit = if cfg.learn.max_val_frames == 0 { val.len() } else { cfg.learn.max_val_frames.min(val.len()) };
         let val = &val[..vlimit];
+        let epoch_frames =
+            if cfg.learn.epoch_val_frames == 0 { val.len() } else { cfg.learn.epoch_val_frames.min(val.len()) };
         let val_samples: Vec<Sample> = val.iter().map(|f| f.sample.clone()).collect();
         let val_scenes = plan_scenes(&val_samples, &index, &params, &bins, class, cfg.learn.min_points, &opts.origin);
         let clean = if val.is_empty() {
@@ -392,6 +401,7 @@ impl<'a, D: Detector> Setup<'a, D> {
             val,
             val_scenes,
             clean,
+            epoch_frames,
             fingerprint,
             opts,
             adam: AdamConfig { lr: cfg.learn.lr, ..AdamConfig::default() },
@@ -465,16 +475,16 @@ impl<'a, D: Detector> Setup<'a, D> {
             if epochs_left.is_some_and(|e| e == 0) {
                 break;
             }
-            let record = self.epoch(n, seed, c.epochs_done, &mut fields, &mut adam, observer)?;
-            let mut record = record;
-            let last = c.epochs_done + 1 == epochs;
+            let mut record = self.epoch(n, seed, c.epochs_done, &mut fields, &mut adam, observer)?;
+            c.epochs_done += 1;
+            c.finished = c.epochs_done >= epochs || self.converged(&c.history, record.l_adv);
+            // The ASR after every `val_every` epochs, and after the last one, which the stopping rule may bring
+            // forward: that one on all the validation frames too.
             let every = self.cfg.learn.val_every;
-            if !self.val.is_empty() && (last || (every > 0 && (c.epochs_done + 1).is_multiple_of(every))) {
-                record.asr = Some(self.asr(&fields)?.asr_percent);
+            if !self.val.is_empty() && (c.finished || (every > 0 && c.epochs_done.is_multiple_of(every))) {
+                self.measure(&mut record, &fields, c.finished)?;
             }
             c.history.push(record.clone());
-            c.epochs_done += 1;
-            c.finished = c.epochs_done >= epochs || self.converged(&c.history);
             c.fields = fields.iter().map(|f| f.vectors.clone()).collect();
             c.adam = adam.iter().map(|a| (a.m.clone(), a.v.clone(), a.steps)).collect();
             self.save_checkpoint(&c)?;
@@ -484,16 +494,21 @@ impl<'a, D: Detector> Setup<'a, D> {
             }
         }
         if !learns && !c.finished {
-            let asr = if self.val.is_empty() { None } else { Some(self.asr(&fields)?.asr_percent) };
-            c.history.push(EpochRecord {
+            let mut record = EpochRecord {
                 variant: n,
                 epoch: 0,
                 l_adv: 0.0,
                 objects: 0,
                 proposals: 0,
                 seconds: 0.0,
-                asr,
-            });
+                asr: None,
+                asr_frames: 0,
+                final_asr: None,
+            };
+            if !self.val.is_empty() {
+                self.measure(&mut record, &fields, true)?;
+            }
+            c.history.push(record);
             c.finished = true;
             self.save_checkpoint(&c)?;
         }
@@ -502,20 +517,21 @@ impl<'a, D: Detector> Setup<'a, D> {
             seed,
             epochs: c.epochs_done,
             final_l_adv: last.map_or(0.0, |r| r.l_adv),
-            final_asr: c.history.iter().rev().find_map(|r| r.asr),
+            final_asr: c.history.iter().rev().find_map(|r| r.final_asr),
         };
         Ok(VariantResult { variant: n, fields, history: c.history, stats })
     }
 
-    /// Whether the last `patience` epochs fell by less than `min_delta` (relative) below the best before them.
-    fn converged(&self, history: &[EpochRecord]) -> bool {
+    /// Whether, with an epoch of loss `l_adv` after `history`, the last `patience` epochs fell by less than
+    /// `min_delta` (relative) below the best before them.
+    fn converged(&self, history: &[EpochRecord], l_adv: f64) -> bool {
         let p = self.cfg.learn.patience;
-        if p == 0 || history.len() <= p {
+        if p == 0 || history.len() < p {
             return false;
         }
-        let (before, recent) = history.split_at(history.len() - p);
+        let (before, recent) = history.split_at(history.len() + 1 - p);
         let best = before.iter().map(|r| r.l_adv).fold(f64::INFINITY, f64::min);
-        recent.iter().all(|r| r.l_adv > best * (1.0 - self.cfg.learn.min_delta))
+        recent.iter().map(|r| r.l_adv).chain([l_adv]).all(|l| l > best * (1.0 - self.cfg.learn.min_delta))
     }
 
     /// One epoch of variant `n`: steps over its shuffled frames.
@@ -550,12 +566,31 @@ impl<'a, D: Detector> Setup<'a, D> {
             proposals,
             seconds: t0.elapsed().as_secs_f64(),
             asr: None,
+            asr_frames: 0,
+            final_asr: None,
         })
     }
 
-    /// The ASR of `fields` on the validation frames (every eligible object deformed by its group's field).
-    fn asr(&self, fields: &[VectorField]) -> Result<Asr, LearnError> {
+    /// Writes into `record` the ASR of `fields` (every eligible object deformed by its group's field) on the
+    /// per-epoch frames and, when `all`, on all the validation frames, from one pass over the frames it needs.
+    fn measure(&self, record: &mut EpochRecord, fields: &[VectorField], all: bool) -> Result<(), LearnError> {
         let l = &self.cfg.learn;
-        Ok(asr_of(self.detector, self.val, &self.val_scenes, fields, &self.clean, &l.class, l.batch_size)?)
+        let (e, m) = (self.epoch_frames, if all { self.val.len() } else { self.epoch_frames });
+        let deformed = deformed_frames(&self.val[..m], &self.val_scenes[..m], fields)?;
+        let dets = vfield_detect::run::evaluate::predict_frames(self.detector, &deformed, l.batch_size)?;
+        let asr = |k: usize| -> Result<f64, LearnError> {
+            Ok(asr_between(self.detector, &self.val[..k], &self.clean[..k], &dets[..k], &l.class)?.asr_percent)
+        };
+        let sub = asr(e)?;
+        record.asr = Some(sub);
+        record.asr_frames = e;
+        record.final_asr = if !all {
+            None
+        } else if e == m {
+            Some(sub)
+        } else {
+            Some(asr(m)?)
+        };
+        Ok(())
     }
 }

@@ -155,3 +155,57 @@ fn kill_9_then_resume_gives_the_same_bank() {
     );
     assert!(other.unwrap_err().to_string().contains("another configuration"), "a foreign checkpoint is refused");
 }
+
+/// The per-epoch ASR is measured on the first `epoch_val_frames` validation frames, the final one on all of them
+/// (also when the stopping rule ends a variant early and `val_every = 0`), and each is what an attack with the
+/// learned fields measures on those frames. The untrained detector finds no car, so every ASR here is 0: the test
+/// checks which frames are measured after which epoch, not the values (tests/bench_smoke.rs and ci-regress see
+/// real ones).
+#[test]
+fn per_epoch_asr_on_a_subset_final_asr_on_all() {
+    let val: Vec<vfield_detect::LabelledFrame> = (0..5)
+        .map(|i| vfield_detect::LabelledFrame {
+            sample: common::scene(&format!("v{i:05}"), 2, 90 + i),
+            objects: Vec::new(),
+            calib: None,
+            image_size: None,
+        })
+        .collect();
+    let base = "[grouping]\ngroups = 4\n[learn]\nvariants = 1\nbatch_size = 2\nmin_score = 0.0\nmin_points = 5\n";
+    let det = detector();
+    let run = |extra: &str| {
+        let cfg = vfield_core::Config::from_toml_str(&format!("{base}{extra}"), Path::new("test.toml")).unwrap();
+        let dir = tempfile::tempdir().unwrap();
+        learn(&det, &frames(), &val, &cfg, Path::new("test.toml"), &options(dir.path(), ShardSpec::ALL), &mut Quiet)
+            .unwrap()
+    };
+    let asr_on = |out: &vfield_core::learn::LearnOutput, k: usize| {
+        let cfg = vfield_core::Config::from_toml_str(base, Path::new("test.toml")).unwrap();
+        let params = cfg.field_params(Path::new("test.toml")).unwrap();
+        let index = vfield_geom::FieldIndex::new(&params).unwrap();
+        let samples: Vec<Sample> = val[..k].iter().map(|f| f.sample.clone()).collect();
+        let origin = nalgebra::Point3::origin();
+        let scenes = vfield_core::scenes::plan_scenes(&samples, &index, &params, &out.meta.bins, 0, 5, &origin);
+        let clean = vfield_detect::run::evaluate::predict_frames(&det, &val[..k], 2).unwrap();
+        let fields = &out.variants[0].fields;
+        vfield_core::attack::asr_of(&det, &val[..k], &scenes, fields, &clean, "Car", 2).unwrap().asr_percent
+    };
+
+    let out = run("epochs = 3\nval_every = 1\nepoch_val_frames = 2\n");
+    let h = &out.variants[0].history;
+    assert_eq!(h.len(), 3);
+    assert!(h.iter().all(|r| r.asr.is_some() && r.asr_frames == 2), "{h:?}");
+    assert!(h[..2].iter().all(|r| r.final_asr.is_none()), "{h:?}");
+    assert_eq!(h[2].asr, Some(asr_on(&out, 2)));
+    assert_eq!(h[2].final_asr, Some(asr_on(&out, 5)));
+    assert_eq!(out.variants[0].stats.final_asr, h[2].final_asr);
+
+    // Stopped by the stopping rule after two of ten epochs, with no per-epoch ASR asked for: the final ASR is still
+    // measured, after the epoch the run ended with.
+    let out = run("epochs = 10\nval_every = 0\npatience = 1\nmin_delta = 0.99\n");
+    let h = &out.variants[0].history;
+    assert_eq!(h.len(), 2, "{h:?}");
+    assert_eq!((h[0].asr, h[0].asr_frames), (None, 0));
+    assert_eq!((h[1].asr_frames, h[1].final_asr), (5, h[1].asr));
+    assert_eq!(h[1].final_asr, Some(asr_on(&out, 5)));
+}

@@ -106,7 +106,7 @@ impl LearnObserver for Progress {
             r.objects,
             r.proposals,
             r.seconds,
-            r.asr.map(|a| format!("  ASR {a:.1} %")).unwrap_or_default()
+            asr_text(r)
         );
         match &self.bar {
             Some(b) => b.println(line),
@@ -115,6 +115,17 @@ impl LearnObserver for Progress {
                 let _ = writeln!(err, "{line}").and_then(|()| err.flush());
             }
         }
+    }
+}
+
+/// The ASR part of an epoch's line: on the per-epoch frames, and on all the validation frames after the last epoch.
+fn asr_text(r: &EpochRecord) -> String {
+    match (r.asr, r.final_asr) {
+        (Some(a), Some(f)) if a.to_bits() != f.to_bits() => {
+            format!("  ASR {a:.1} % ({} frames), {f:.1} % on all", r.asr_frames)
+        }
+        (Some(a), _) => format!("  ASR {a:.1} % ({} frames)", r.asr_frames),
+        (None, _) => String::new(),
     }
 }
 
@@ -168,12 +179,16 @@ pub fn run(a: &Args) -> Result<()> {
     };
     let variants = spec.variants(cfg.learn.variants).len();
     eprintln!(
-        "learning {} x {} fields ({} variant kind, this shard {spec}: {variants} variants) on {} frames ({} for the ASR), checkpoints in {}",
+        "learning {} x {} fields ({} variant kind, this shard {spec}: {variants} variants) on {} frames ({} for the final ASR, {} for the ASR after each epoch), checkpoints in {}",
         cfg.grouping.groups,
         cfg.learn.variants,
         cfg.learn.variant,
         samples.len(),
         val.len(),
+        match cfg.learn.epoch_val_frames {
+            0 => val.len(),
+            k => k.min(val.len()),
+        },
         work.display()
     );
     let bar = (!a.quiet && std::io::stderr().is_terminal()).then(|| {
