@@ -56,6 +56,8 @@ fn learn_inspect_shard_merge_attack() {
     let out = learn(&st, &bank, &[]);
     assert!(out.contains("bank of 4 x 2 fields"), "{out}");
     assert!(out.contains("variant 1: 1 epochs"), "{out}");
+    // The one epoch is the last: its line gives the per-epoch frames' ASR and the whole split's.
+    assert!(out.contains("for the ASR after each epoch") && out.contains(" % on all"), "{out}");
     let inspect = vfield(&["bank", "inspect", s(&bank)]);
     assert!(inspect.contains("fields  f32 [4, 2, 1656, 3]"), "{inspect}");
     assert!(inspect.contains("detector_config  tiny"), "{inspect}");

@@ -121,10 +121,8 @@ impl LearnObserver for Progress {
 /// The ASR part of an epoch's line: on the per-epoch frames, and on all the validation frames after the last epoch.
 fn asr_text(r: &EpochRecord) -> String {
     match (r.asr, r.final_asr) {
-        (Some(a), Some(f)) if a.to_bits() != f.to_bits() => {
-            format!("  ASR {a:.1} % ({} frames), {f:.1} % on all", r.asr_frames)
-        }
-        (Some(a), _) => format!("  ASR {a:.1} % ({} frames)", r.asr_frames),
+        (Some(a), Some(f)) => format!("  ASR {a:.1} % ({} frames), {f:.1} % on all", r.asr_frames),
+        (Some(a), None) => format!("  ASR {a:.1} % ({} frames)", r.asr_frames),
         (None, _) => String::new(),
     }
 }
