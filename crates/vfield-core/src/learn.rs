@@ -419,7 +419,12 @@ impl<'a, D: Detector> Setup<'a, D> {
         }
         let err = |message: String| LearnError::Checkpoint { path: path.clone(), message };
         let bytes = std::fs::read(&path).map_err(|e| err(e.to_string()))?;
-        let c: Checkpoint = bincode::deserialize(&bytes).map_err(|e| err(format!("unreadable checkpoint: {e}")))?;
+        let c: Checkpoint = bincode::deserialize(&bytes).map_err(|e| {
+            err(format!(
+                "unreadable checkpoint ({e}): truncated, or written by another version of vfield; use a new run \
+                 directory"
+            ))
+        })?;
         if c.fingerprint != self.fingerprint || c.variant != n {
             return Err(err(
                 "written by a run with another configuration, detector or training set; use a new run directory".into(),

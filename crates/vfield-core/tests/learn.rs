@@ -209,3 +209,26 @@ fn per_epoch_asr_on_a_subset_final_asr_on_all() {
     assert_eq!((h[1].asr_frames, h[1].final_asr), (5, h[1].asr));
     assert_eq!(h[1].final_asr, Some(asr_on(&out, 5)));
 }
+
+/// A checkpoint that does not read (truncated, or another version's layout) is an error that names the file and
+/// says what to do, never a panic or a silent fresh start.
+#[test]
+fn an_unreadable_checkpoint_is_a_clear_error() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("variant_00.ckpt");
+    std::fs::write(&path, [7u8; 11]).unwrap();
+    let err = learn(
+        &detector(),
+        &frames(),
+        &[],
+        &config(1),
+        Path::new("test.toml"),
+        &options(dir.path(), ShardSpec::ALL),
+        &mut Quiet,
+    )
+    .unwrap_err()
+    .to_string();
+    assert!(err.contains(&path.display().to_string()) && err.contains("use a new run directory"), "{err}");
+    // The file is left as it was.
+    assert_eq!(std::fs::read(&path).unwrap(), [7u8; 11]);
+}
