@@ -44,8 +44,9 @@ fn options(dir: &Path, shard: ShardSpec) -> LearnOptions {
     }
 }
 
-fn bank_bytes(dir: &Path, epochs: usize) -> Vec<u8> {
-    let out = learn(
+/// The unsharded run of `config(epochs)` in `dir`, without validation frames.
+fn learn_in(dir: &Path, epochs: usize) -> Result<vfield_core::LearnOutput, vfield_core::LearnError> {
+    learn(
         &detector(),
         &frames(),
         &[],
@@ -54,24 +55,16 @@ fn bank_bytes(dir: &Path, epochs: usize) -> Vec<u8> {
         &options(dir, ShardSpec::ALL),
         &mut Quiet,
     )
-    .unwrap();
-    out.bank().unwrap().to_bytes()
+}
+
+fn bank_bytes(dir: &Path, epochs: usize) -> Vec<u8> {
+    learn_in(dir, epochs).unwrap().bank().unwrap().to_bytes()
 }
 
 #[test]
 fn learning_lowers_the_loss_keeps_eps_and_is_deterministic() {
     let dir = tempfile::tempdir().unwrap();
-    let cfg = config(4);
-    let out = learn(
-        &detector(),
-        &frames(),
-        &[],
-        &cfg,
-        Path::new("test.toml"),
-        &options(dir.path(), ShardSpec::ALL),
-        &mut Quiet,
-    )
-    .unwrap();
+    let out = learn_in(dir.path(), 4).unwrap();
     assert_eq!(out.variants.len(), 3);
     for v in &out.variants {
         let first = v.history.first().unwrap().l_adv;
@@ -144,15 +137,7 @@ fn kill_9_then_resume_gives_the_same_bank() {
     let clean = tempfile::tempdir().unwrap();
     assert_eq!(resumed, bank_bytes(clean.path(), 6), "the resumed run ends with the uninterrupted run's bank");
     // A checkpoint of another configuration is refused, not silently mixed in.
-    let other = learn(
-        &detector(),
-        &frames(),
-        &[],
-        &config(5),
-        Path::new("test.toml"),
-        &options(killed.path(), ShardSpec::ALL),
-        &mut Quiet,
-    );
+    let other = learn_in(killed.path(), 5);
     assert!(other.unwrap_err().to_string().contains("another configuration"), "a foreign checkpoint is refused");
 }
 
@@ -217,17 +202,7 @@ fn an_unreadable_checkpoint_is_a_clear_error() {
     let dir = tempfile::tempdir().unwrap();
     let path = dir.path().join("variant_00.ckpt");
     std::fs::write(&path, [7u8; 11]).unwrap();
-    let err = learn(
-        &detector(),
-        &frames(),
-        &[],
-        &config(1),
-        Path::new("test.toml"),
-        &options(dir.path(), ShardSpec::ALL),
-        &mut Quiet,
-    )
-    .unwrap_err()
-    .to_string();
+    let err = learn_in(dir.path(), 1).unwrap_err().to_string();
     assert!(err.contains(&path.display().to_string()) && err.contains("use a new run directory"), "{err}");
     // The file is left as it was.
     assert_eq!(std::fs::read(&path).unwrap(), [7u8; 11]);
