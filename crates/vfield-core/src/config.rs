@@ -106,6 +106,15 @@ pub struct LearnConfig {
     pub min_delta: f64,
 }
 
+impl LearnConfig {
+    /// How many of `available` frames a limit of this config uses (`max_frames`, `max_val_frames`,
+    /// `epoch_val_frames`): all of them for 0, otherwise at most the limit.
+    #[must_use]
+    pub fn frames_within(limit: usize, available: usize) -> usize {
+        if limit == 0 { available } else { limit.min(available) }
+    }
+}
+
 impl Default for LearnConfig {
     fn default() -> Self {
         Self {

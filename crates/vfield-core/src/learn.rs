@@ -18,7 +18,7 @@ use vfield_geom::{Bins, FieldError, FieldIndex, FieldParams, Variant, VectorFiel
 
 use crate::adam::{AdamConfig, AdamState};
 use crate::attack::{asr_between, deformed_frames};
-use crate::config::{Config, ConfigError};
+use crate::config::{Config, ConfigError, LearnConfig};
 use crate::loss::{AdvLossSpec, adversarial_loss};
 use crate::scenes::{Scene, grouping_values, plan_scenes};
 
@@ -363,7 +363,7 @@ impl<'a, D: Detector> Setup<'a, D> {
         let params = cfg.field_params(cfg_path)?;
         let variant_kind = cfg.variant(cfg_path)?;
         let index = FieldIndex::new(&params)?;
-        let limit = if cfg.learn.max_frames == 0 { train.len() } else { cfg.learn.max_frames.min(train.len()) };
+        let limit = LearnConfig::frames_within(cfg.learn.max_frames, train.len());
         let train = &train[..limit];
         let probe = cfg.bins(&[]);
         let values = grouping_values(train, &probe, class, cfg.learn.min_points, &opts.origin);
@@ -373,10 +373,9 @@ impl<'a, D: Detector> Setup<'a, D> {
         if active.is_empty() {
             return Err(LearnError::NoTargets { class: cfg.learn.class.clone(), min_points: cfg.learn.min_points });
         }
-        let vlimit = if cfg.learn.max_val_frames == 0 { val.len() } else { cfg.learn.max_val_frames.min(val.len()) };
+        let vlimit = LearnConfig::frames_within(cfg.learn.max_val_frames, val.len());
         let val = &val[..vlimit];
-        let epoch_frames =
-            if cfg.learn.epoch_val_frames == 0 { val.len() } else { cfg.learn.epoch_val_frames.min(val.len()) };
+        let epoch_frames = LearnConfig::frames_within(cfg.learn.epoch_val_frames, val.len());
         let val_samples: Vec<Sample> = val.iter().map(|f| f.sample.clone()).collect();
         let val_scenes = plan_scenes(&val_samples, &index, &params, &bins, class, cfg.learn.min_points, &opts.origin);
         let clean = if val.is_empty() {

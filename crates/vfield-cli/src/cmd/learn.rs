@@ -183,10 +183,7 @@ pub fn run(a: &Args) -> Result<()> {
         cfg.learn.variant,
         samples.len(),
         val.len(),
-        match cfg.learn.epoch_val_frames {
-            0 => val.len(),
-            k => k.min(val.len()),
-        },
+        vfield_core::config::LearnConfig::frames_within(cfg.learn.epoch_val_frames, val.len()),
         work.display()
     );
     let bar = (!a.quiet && std::io::stderr().is_terminal()).then(|| {

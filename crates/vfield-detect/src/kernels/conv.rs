@@ -292,7 +292,7 @@ mod tests {
     use burn::nn::conv::Conv2dConfig;
     use burn::tensor::Distribution;
 
-    use crate::kernels::tensor::testing::{probe, values, worst};
+    use crate::kernels::tensor::testing::{assert_matches_reference, probe, values, worst};
 
     /// Values and both gradients against `Conv2d::forward` under burn's own autodiff, for strides 1 and 2,
     /// paddings 0 and 1, odd and even sizes.
@@ -318,20 +318,8 @@ mod tests {
             let x = Tensor::<4>::random([2, 5, h, w], Distribution::Normal(0.0, 1.0), &device).require_grad();
             let y_ref = conv.forward(x.clone());
             let y = conv2d(&conv, x.clone());
-            assert_eq!(y.dims(), y_ref.dims());
-            let e = worst(&values(y.clone()), &values(y_ref.clone()));
-            assert!(e < 1e-5, "k {k} s {s} p {p} {h}x{w}: values off by {e}");
-
-            let g_ref = probe(y_ref).backward();
-            let g = probe(y).backward();
-            let dx_ref = values(x.grad(&g_ref).unwrap());
-            let dx = values(x.grad(&g).unwrap());
-            let e = worst(&dx, &dx_ref);
-            assert!(e < 1e-5, "k {k} s {s} p {p} {h}x{w}: input gradient off by {e}");
-            let dw_ref = values(conv.weight.grad(&g_ref).unwrap());
-            let dw = values(conv.weight.grad(&g).unwrap());
-            let e = worst(&dw, &dw_ref);
-            assert!(e < 1e-5, "k {k} s {s} p {p} {h}x{w}: weight gradient off by {e}");
+            let case = format!("k {k} s {s} p {p} {h}x{w}");
+            assert_matches_reference(&case, y, y_ref, &x, &conv.weight.val(), probe);
         }
     }
 
@@ -378,14 +366,7 @@ mod tests {
         let dy = Tensor::<4>::random([2, 24, 13, 10], Distribution::Normal(0.0, 1.0), &device);
         let y_ref = conv2d_im2col(&conv, x.clone());
         let y = conv2d(&conv, x.clone());
-        let e = worst(&values(y.clone()), &values(y_ref.clone()));
-        assert!(e < 1e-5, "values off by {e}");
-        let g_ref = (y_ref * dy.clone()).sum().backward();
-        let g = (y * dy).sum().backward();
-        let e = worst(&values(x.grad(&g).unwrap()), &values(x.grad(&g_ref).unwrap()));
-        assert!(e < 1e-5, "input gradient off by {e}");
-        let e = worst(&values(conv.weight.grad(&g).unwrap()), &values(conv.weight.grad(&g_ref).unwrap()));
-        assert!(e < 1e-5, "weight gradient off by {e}");
+        assert_matches_reference("Winograd", y, y_ref, &x, &conv.weight.val(), |y| (y * dy.clone()).sum());
     }
 
     #[test]

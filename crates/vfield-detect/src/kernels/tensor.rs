@@ -45,4 +45,26 @@ pub(crate) mod testing {
         let m = Tensor::<1, Int>::arange(0..y.dims().iter().product::<usize>() as i64, &y.device());
         (y.clone() * m.float().reshape(y.dims()).sin()).sum()
     }
+
+    /// Asserts that a kernel's output `y` matches the reference `y_ref`, both computed from the input `x` and the
+    /// weight `w`: the values, and the gradients of `x` and `w` that the scalar `loss` of each output gives, all
+    /// within 1e-5 ([`worst`]). `case` names the case in a failure.
+    pub(crate) fn assert_matches_reference(
+        case: &str,
+        y: Tensor<4>,
+        y_ref: Tensor<4>,
+        x: &Tensor<4>,
+        w: &Tensor<4>,
+        loss: impl Fn(Tensor<4>) -> Tensor<1>,
+    ) {
+        assert_eq!(y.dims(), y_ref.dims(), "{case}: shapes");
+        let e = worst(&values(y.clone()), &values(y_ref.clone()));
+        assert!(e < 1e-5, "{case}: values off by {e}");
+        let g_ref = loss(y_ref).backward();
+        let g = loss(y).backward();
+        let e = worst(&values(x.grad(&g).unwrap()), &values(x.grad(&g_ref).unwrap()));
+        assert!(e < 1e-5, "{case}: input gradient off by {e}");
+        let e = worst(&values(w.grad(&g).unwrap()), &values(w.grad(&g_ref).unwrap()));
+        assert!(e < 1e-5, "{case}: weight gradient off by {e}");
+    }
 }

@@ -186,7 +186,7 @@ mod tests {
     use burn::nn::conv::ConvTranspose2dConfig;
     use burn::tensor::Distribution;
 
-    use crate::kernels::tensor::testing::{probe, values, worst};
+    use crate::kernels::tensor::testing::{assert_matches_reference, probe, values, worst};
 
     /// Values and both gradients against `ConvTranspose2d::forward` under burn's own autodiff, for kernels
     /// (= strides) 1, 2 and 4, batches 1 and 3, odd and even sizes.
@@ -200,16 +200,8 @@ mod tests {
             let y_ref = deconv.forward(x.clone());
             let y = dense_upsample(x.clone(), deconv.weight.val());
             assert_eq!(y.dims(), [b, 5, h * k, w * k]);
-            assert_eq!(y.dims(), y_ref.dims());
-            let e = worst(&values(y.clone()), &values(y_ref.clone()));
-            assert!(e < 1e-5, "k {k} b {b} {h}x{w}: values off by {e}");
-
-            let g_ref = probe(y_ref).backward();
-            let g = probe(y).backward();
-            let e = worst(&values(x.grad(&g).unwrap()), &values(x.grad(&g_ref).unwrap()));
-            assert!(e < 1e-5, "k {k} b {b} {h}x{w}: input gradient off by {e}");
-            let e = worst(&values(deconv.weight.grad(&g).unwrap()), &values(deconv.weight.grad(&g_ref).unwrap()));
-            assert!(e < 1e-5, "k {k} b {b} {h}x{w}: weight gradient off by {e}");
+            let case = format!("k {k} b {b} {h}x{w}");
+            assert_matches_reference(&case, y, y_ref, &x, &deconv.weight.val(), probe);
         }
     }
 
