@@ -4,7 +4,14 @@
 //! everything the examples depend on (method, budget, class, the sha256 of the detector's weights), so other
 //! weights or another budget never reuse a stale example; each file also records the frame's point count and a
 //! checksum of its points, so a changed dataset is recomputed rather than misapplied.
+//!
+//! Beside the examples, the same root keeps the [`L2Stage`] of every batch that L2, removal or generation
+//! attacked (`l2-stage-KEY/`, one file per batch, named by its frames and position and checked against them):
+//! the three attacks share that first optimisation, so whichever prepares a batch second or third starts from it.
+//! Its [`PrepareReport`] counts the seconds the reused stages took when they were computed, so the time an attack
+//! reports stays what its examples cost.
 
+use std::cell::Cell;
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
@@ -15,7 +22,10 @@ use vfield_detect::augment::{AugmentError, SceneAugment, object_policy};
 use vfield_detect::{Detector, Frozen, Sample};
 use vfield_geom::rng::SplitMix64;
 
-use crate::baselines::{AttackedFrame, AttackedObject, BaselineError, Budget, Method, attack_samples, replace_objects};
+use crate::baselines::{
+    AttackedFrame, AttackedObject, BaselineError, Budget, L2Stage, Method, StageStore, attack_samples_with,
+    replace_objects,
+};
 
 /// What a cache of adversarial examples depends on.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -44,6 +54,67 @@ impl CacheSpec {
     #[must_use]
     pub fn folder(&self, root: &Path) -> PathBuf {
         root.join(format!("{}-{}", self.method.name(), self.key()))
+    }
+
+    /// The folder of the [`L2Stage`]s under `root` that this spec's attack shares with the other two that begin
+    /// with it (the same budget, class and detector), if it is one of them.
+    #[must_use]
+    pub fn stage_folder(&self, root: &Path) -> Option<PathBuf> {
+        let l2 = Self { method: Method::L2, ..self.clone() };
+        self.method.uses_l2_stage().then(|| root.join(format!("l2-stage-{}", l2.key())))
+    }
+}
+
+/// One kept stage: what it was computed on, and the stage.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+struct StageEntry {
+    first_index: usize,
+    /// Per frame of the batch: id, point count, checksum.
+    frames: Vec<(String, usize, u64)>,
+    stage: L2Stage,
+}
+
+/// The [`StageStore`] of a cache folder, counting what it hands back.
+struct StageCache {
+    folder: PathBuf,
+    reused: Cell<usize>,
+    reused_seconds: Cell<f64>,
+}
+
+impl StageCache {
+    fn new(folder: PathBuf) -> Self {
+        Self { folder, reused: Cell::new(0), reused_seconds: Cell::new(0.0) }
+    }
+
+    fn describe(batch: &[&Sample], first_index: usize) -> (Vec<(String, usize, u64)>, PathBuf) {
+        let frames: Vec<(String, usize, u64)> =
+            batch.iter().map(|s| (s.id.clone(), s.points.len(), checksum(&s.points))).collect();
+        let json = serde_json::to_string(&(first_index, &frames)).unwrap_or_default();
+        let mut hex = crate::learn::sha256_hex(json.as_bytes());
+        hex.truncate(16);
+        (frames, PathBuf::from(format!("{hex}.bin")))
+    }
+}
+
+impl StageStore for StageCache {
+    fn get(&self, batch: &[&Sample], first_index: usize) -> Option<L2Stage> {
+        let (frames, name) = Self::describe(batch, first_index);
+        let bytes = std::fs::read(self.folder.join(name)).ok()?;
+        let e: StageEntry = bincode::deserialize(&bytes).ok()?;
+        (e.first_index == first_index && e.frames == frames).then(|| {
+            self.reused.set(self.reused.get() + 1);
+            self.reused_seconds.set(self.reused_seconds.get() + e.stage.seconds);
+            e.stage
+        })
+    }
+
+    fn put(&self, batch: &[&Sample], first_index: usize, stage: &L2Stage) -> Result<(), BaselineError> {
+        let (frames, name) = Self::describe(batch, first_index);
+        let path = self.folder.join(name);
+        std::fs::create_dir_all(&self.folder).map_err(|e| cache_err(&self.folder, e))?;
+        let entry = StageEntry { first_index, frames, stage: stage.clone() };
+        let bytes = bincode::serialize(&entry).map_err(|e| cache_err(&path, e))?;
+        crashd_io::write_atomic(&path, &bytes).map_err(|e| cache_err(&path, e))
     }
 }
 
@@ -122,6 +193,11 @@ pub struct PrepareReport {
     pub objects: usize,
     /// Seconds spent attacking.
     pub seconds: f64,
+    /// Batches whose [`L2Stage`] was reused (computed by another of L2, removal and generation).
+    pub stages_reused: usize,
+    /// The seconds those stages took when they were computed: `seconds + stage_seconds` is what the examples
+    /// computed now cost.
+    pub stage_seconds: f64,
 }
 
 /// The examples of a set of frames, each read or computed once: what [`prepare`] returns and
@@ -152,7 +228,8 @@ impl Examples {
 
 /// Makes sure every one of `samples` has its adversarial example in the cache under `root`: reuses what fits,
 /// attacks the rest (`spec.budget.batch_size` frames at a time, each batch written before the next starts, so a
-/// killed run loses one batch at most). `on_batch(done, pending)` after each batch. Returns what it did and
+/// killed run loses one batch at most), sharing each batch's [`L2Stage`] through `root` with the other attacks
+/// that begin with it. `on_batch(done, pending)` after each batch. Returns what it did and
 /// every frame's example, so that nothing is read twice.
 ///
 /// # Errors
@@ -184,8 +261,10 @@ pub fn prepare<D: Detector>(
     let start = Instant::now();
     let mut objects = 0;
     let mut done = 0;
+    let stages = spec.stage_folder(root).map(StageCache::new);
+    let store = stages.as_ref().map(|s| s as &dyn StageStore);
     for chunk in pending.chunks(spec.budget.batch_size.max(1)) {
-        let frames = attack_samples(detector, chunk, class, spec.method, &spec.budget, &mut |_, _| {})?;
+        let frames = attack_samples_with(detector, chunk, class, spec.method, &spec.budget, store, &mut |_, _| {})?;
         for (s, f) in chunk.iter().zip(frames) {
             objects += f.objects.len();
             let path = folder.join(file_name(&s.id));
@@ -197,8 +276,15 @@ pub fn prepare<D: Detector>(
         done += chunk.len();
         on_batch(done, pending.len());
     }
-    let report =
-        PrepareReport { folder, computed: pending.len(), reused, objects, seconds: start.elapsed().as_secs_f64() };
+    let report = PrepareReport {
+        folder,
+        computed: pending.len(),
+        reused,
+        objects,
+        seconds: start.elapsed().as_secs_f64(),
+        stages_reused: stages.as_ref().map_or(0, |s| s.reused.get()),
+        stage_seconds: stages.as_ref().map_or(0.0, |s| s.reused_seconds.get()),
+    };
     Ok((report, Examples { method: spec.method, entries }))
 }
 

@@ -11,6 +11,11 @@
 //! - **generation** (Xiang et al.): that many copies of the critical points added, then the L2 attack on the added
 //!   points alone, kept inside the object's box.
 //!
+//! L2, removal and generation begin with the same optimisation (the L2 one, same seed, batch and budget): an
+//! [`L2Stage`]. Given a [`StageStore`] ([`attack_samples_with`]; [`crate::adversarial::prepare`] keeps one beside
+//! its examples), the first of the three to attack a batch keeps its stage and the others start from it, with
+//! byte-identical results.
+//!
 //! The result of a frame is an [`AttackedFrame`]: each attacked object's original point indices and the points
 //! that replace them, so that a training step can swap one object of a frame for its adversarial version
 //! ([`replace_objects`]) and the cache can store it ([`crate::adversarial`]).
@@ -63,6 +68,42 @@ impl Method {
             .find(|m| m.name() == name)
             .ok_or_else(|| BaselineError::UnknownMethod { name: name.to_string() })
     }
+
+    /// Whether the attack begins with the [`L2Stage`] (L2, removal, generation; not Chamfer, whose
+    /// optimisation has its own bound and penalty).
+    #[must_use]
+    pub fn uses_l2_stage(self) -> bool {
+        matches!(self, Self::L2 | Self::Removal | Self::Generation)
+    }
+}
+
+/// The first optimisation of a batch under the per-point L2 bound: what L2, removal and generation share.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct L2Stage {
+    /// `L_adv` of the batch before the first step.
+    pub loss_clean: f64,
+    /// The displacements, per attacked object (the batch's frames in order, each frame's eligible objects in
+    /// order), one per point.
+    pub displacements: Vec<Vec<[f32; 3]>>,
+    /// Optimisation steps taken.
+    pub steps: usize,
+    /// The generator's state after the stage (generation's second optimisation draws on from it).
+    pub rng_state: u64,
+    /// Seconds the stage took when it was computed: an attack that reuses it counts them in its cost.
+    pub seconds: f64,
+}
+
+/// Where the [`L2Stage`]s of batches are kept.
+pub trait StageStore {
+    /// The kept stage of `batch`, attacked with `first_index` as the position of its first frame (the seed
+    /// depends on it), if any still fits the batch's frames.
+    fn get(&self, batch: &[&Sample], first_index: usize) -> Option<L2Stage>;
+
+    /// Keeps the stage of `batch`.
+    ///
+    /// # Errors
+    /// [`BaselineError::Cache`] when it cannot be written.
+    fn put(&self, batch: &[&Sample], first_index: usize, stage: &L2Stage) -> Result<(), BaselineError>;
 }
 
 /// The budget of the attacks (the same for every frame; the cache key includes it).
@@ -434,12 +475,31 @@ pub fn attack_samples<D: Detector>(
     budget: &Budget,
     on_batch: &mut dyn FnMut(usize, usize),
 ) -> Result<Vec<AttackedFrame>, BaselineError> {
+    attack_samples_with(detector, samples, class, method, budget, None, on_batch)
+}
+
+/// [`attack_samples`], with the [`L2Stage`] of each batch taken from `stages` when it holds one that fits, and
+/// kept there when it does not (L2, removal and generation; Chamfer ignores the store). The examples are the same
+/// bytes either way.
+///
+/// # Errors
+/// [`BaselineError`] from the detector, a budget that cannot work, or the store.
+pub fn attack_samples_with<D: Detector>(
+    detector: &Frozen<D>,
+    samples: &[&Sample],
+    class: usize,
+    method: Method,
+    budget: &Budget,
+    stages: Option<&dyn StageStore>,
+    on_batch: &mut dyn FnMut(usize, usize),
+) -> Result<Vec<AttackedFrame>, BaselineError> {
     check(budget)?;
     let spec = AdvLossSpec { class, min_score: budget.min_score };
+    let stages = stages.filter(|_| method.uses_l2_stage());
     let mut out = Vec::with_capacity(samples.len());
     for (bi, batch) in samples.chunks(budget.batch_size).enumerate() {
         let first_index = bi * budget.batch_size;
-        out.extend(attack_batch(detector, batch, first_index, class, method, budget, &spec)?);
+        out.extend(attack_batch(detector, batch, first_index, class, method, budget, &spec, stages)?);
         on_batch(out.len(), samples.len());
     }
     Ok(out)
@@ -464,6 +524,7 @@ fn check(b: &Budget) -> Result<(), BaselineError> {
     Ok(())
 }
 
+#[allow(clippy::too_many_arguments)]
 fn attack_batch<D: Detector>(
     detector: &Frozen<D>,
     batch: &[&Sample],
@@ -472,6 +533,7 @@ fn attack_batch<D: Detector>(
     method: Method,
     budget: &Budget,
     spec: &AdvLossSpec,
+    stages: Option<&dyn StageStore>,
 ) -> Result<Vec<AttackedFrame>, BaselineError> {
     let frames: Vec<Vec<[f32; 4]>> = batch.iter().map(|s| s.points.clone()).collect();
     let eligible: Vec<Vec<(usize, Vec<u32>)>> =
@@ -500,9 +562,33 @@ fn attack_batch<D: Detector>(
     } else {
         Bound::PerPoint(budget.eps)
     };
-    let mut rng = SplitMix64::new(budget.seed ^ (first_index as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15));
-    let loss_clean = batch_loss(detector, &frames, &targets, spec)?;
-    let (m, mut steps) = optimise(detector, &frames, &targets, &groups, &bound, budget, spec, &mut rng)?;
+    let fits = |st: &L2Stage| {
+        st.displacements.len() == groups.len()
+            && st.displacements.iter().zip(&groups).all(|(d, g)| d.len() == g.indices.len())
+    };
+    let stage = match stages.and_then(|s| s.get(batch, first_index)).filter(fits) {
+        Some(kept) => kept,
+        None => {
+            let start = std::time::Instant::now();
+            let mut rng = SplitMix64::new(budget.seed ^ (first_index as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15));
+            let loss_clean = batch_loss(detector, &frames, &targets, spec)?;
+            let (displacements, steps) =
+                optimise(detector, &frames, &targets, &groups, &bound, budget, spec, &mut rng)?;
+            let stage = L2Stage {
+                loss_clean,
+                displacements,
+                steps,
+                rng_state: rng.state(),
+                seconds: start.elapsed().as_secs_f64(),
+            };
+            if let Some(s) = stages {
+                s.put(batch, first_index, &stage)?;
+            }
+            stage
+        }
+    };
+    let L2Stage { loss_clean, displacements: m, mut steps, rng_state, .. } = stage;
+    let mut rng = SplitMix64::new(rng_state);
     // Per frame: (object, indices, replacement points).
     let mut objects: Vec<Vec<AttackedObject>> = vec![Vec::new(); batch.len()];
     match method {

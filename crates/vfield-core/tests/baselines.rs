@@ -163,3 +163,66 @@ fn cached_examples_are_reused_and_invalidated() {
     let err = CachedAdversarial::open(root.path(), &missing, &refs, None).unwrap_err().to_string();
     assert!(err.contains("prepare the cache first"), "{err}");
 }
+
+/// The examples of `method` prepared in `root`, in frame order, with what the preparation reported.
+fn prepared_in(
+    root: &std::path::Path,
+    method: Method,
+    samples: &[Sample],
+) -> (vfield_core::adversarial::PrepareReport, Vec<AttackedFrame>) {
+    let refs: Vec<&Sample> = samples.iter().collect();
+    let spec = CacheSpec { method, budget: budget(), class: "Car".into(), detector_sha256: "weights-a".into() };
+    let (report, examples) = prepare(&detector(1), &refs, 0, &spec, root, &mut |_, _| {}).unwrap();
+    let frames = samples.iter().map(|s| examples.frame(&s.id).unwrap().clone()).collect();
+    (report, frames)
+}
+
+#[test]
+fn l2_removal_and_generation_share_their_first_optimisation_with_the_same_bytes() {
+    let samples = frames();
+    // Each attack alone, in a cache of its own.
+    let alone: Vec<Vec<AttackedFrame>> = [Method::Removal, Method::L2, Method::Generation]
+        .into_iter()
+        .map(|m| {
+            let root = tempfile::tempdir().unwrap();
+            let (report, frames) = prepared_in(root.path(), m, &samples);
+            assert_eq!((report.computed, report.stages_reused), (2, 0), "{m:?}");
+            assert_eq!(report.stage_seconds, 0.0);
+            frames
+        })
+        .collect();
+    // In one cache: removal computes the stage of the batch, L2 and generation start from it.
+    let shared = tempfile::tempdir().unwrap();
+    let (first, removal) = prepared_in(shared.path(), Method::Removal, &samples);
+    assert_eq!(first.stages_reused, 0);
+    assert_eq!(removal, alone[0]);
+    let stage_dir = CacheSpec {
+        method: Method::Removal,
+        budget: budget(),
+        class: "Car".into(),
+        detector_sha256: "weights-a".into(),
+    }
+    .stage_folder(shared.path())
+    .unwrap();
+    assert_eq!(std::fs::read_dir(&stage_dir).unwrap().count(), 1, "one batch, one stage");
+    for (i, m) in [(1, Method::L2), (2, Method::Generation)] {
+        let (report, frames) = prepared_in(shared.path(), m, &samples);
+        assert_eq!((report.computed, report.stages_reused), (2, 1), "{m:?} starts from the kept stage");
+        // The reused stage's cost is counted: at least the 25 steps' forward and backward passes took some time.
+        assert!(report.stage_seconds > 0.0, "{m:?}");
+        assert_eq!(frames, alone[i], "{m:?}: the same bytes as alone");
+    }
+    // Chamfer's optimisation is its own: no stage.
+    let chamfer =
+        CacheSpec { method: Method::Chamfer, budget: budget(), class: "Car".into(), detector_sha256: "w".into() };
+    assert!(chamfer.stage_folder(shared.path()).is_none());
+    // Another batch (a frame changed, so it is attacked alone) does not take the stage of the first.
+    let mut changed = samples.clone();
+    changed[1].points[0][0] += 0.5;
+    let (report, _) = prepared_in(shared.path(), Method::L2, &changed);
+    assert_eq!((report.computed, report.reused, report.stages_reused), (1, 1, 0));
+    // Another detector's stages live elsewhere.
+    let other =
+        CacheSpec { method: Method::L2, budget: budget(), class: "Car".into(), detector_sha256: "weights-b".into() };
+    assert_ne!(other.stage_folder(shared.path()).unwrap(), stage_dir);
+}

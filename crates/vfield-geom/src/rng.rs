@@ -14,6 +14,13 @@ impl SplitMix64 {
         Self { state: seed }
     }
 
+    /// The whole state: `SplitMix64::new(g.state())` continues `g`'s stream exactly (what a cache stores to
+    /// resume a computation).
+    #[must_use]
+    pub fn state(&self) -> u64 {
+        self.state
+    }
+
     /// The next 64 random bits.
     pub fn next_u64(&mut self) -> u64 {
         self.state = self.state.wrapping_add(0x9E37_79B9_7F4A_7C15);
@@ -71,6 +78,13 @@ mod tests {
         }
         // Reference value of SplitMix64 for seed 0 (first output).
         assert_eq!(SplitMix64::new(0).next_u64(), 0xE220_A839_7B1D_CDAF);
+        // The state resumes the stream where it stands.
+        let mut c = SplitMix64::new(9);
+        c.normal();
+        let mut d = SplitMix64::new(c.state());
+        for _ in 0..10 {
+            assert_eq!(c.next_u64(), d.next_u64());
+        }
     }
 
     #[test]

@@ -156,9 +156,10 @@ pub fn run(a: &Args) -> Result<()> {
     })
     .with_context(|| format!("attacking {} with {}", a.data.display(), method.name()))?;
     eprintln!(
-        "{}: {} frames attacked now, {} reused from {}",
+        "{}: {} frames attacked now ({} batches from a kept L2 stage), {} reused from {}",
         method.name(),
         report.computed,
+        report.stages_reused,
         report.reused,
         report.folder.display()
     );
@@ -194,8 +195,9 @@ pub fn run(a: &Args) -> Result<()> {
     crashd_io::write_atomic(&a.out.join("manifest.json"), text.as_bytes())?;
     let asr = asr_between(&detector, &frames, &clean, &dets, &classes[class])?;
     let objects = examples.iter().map(|e| e.objects.len()).sum();
-    // Timed over the objects attacked now (a reused example took no time).
-    let timed = (report.objects > 0).then_some((report.objects, report.seconds));
+    // Timed over the objects attacked now (a reused example took no time); an L2 stage reused from another attack
+    // counts with the seconds it took when it was computed.
+    let timed = (report.objects > 0).then_some((report.objects, report.seconds + report.stage_seconds));
     summary(&a.out, method.name(), &serde_json::to_value(budget)?, objects, timed, &asr)
 }
 

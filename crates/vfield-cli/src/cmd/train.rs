@@ -296,9 +296,10 @@ fn adversarial_steps(
         })
         .with_context(|| format!("preparing the adversarial examples ({}) in {}", method.name(), cache.display()))?;
         eprintln!(
-            "adversarial:{}: {} examples computed, {} reused, in {}",
+            "adversarial:{}: {} examples computed ({} batches from a kept L2 stage), {} reused, in {}",
             method.name(),
             report.computed,
+            report.stages_reused,
             report.reused,
             report.folder.display()
         );

@@ -259,8 +259,13 @@ pub struct Data {
     pub kitti: PathBuf,
     pub crashd: PathBuf,
     pub waymo: PathBuf,
-    /// Job names the datasets need (for dependencies).
+    /// Job names the datasets need (for dependencies): what an evaluation waits for.
     pub jobs: Vec<String>,
+    /// The job of the KITTI(-like) set alone, if one renders it: all that training, fields, banks and attacks
+    /// read, so that another test set retrains nothing.
+    pub kitti_jobs: Vec<String>,
+    /// The job of the Waymo(-like) set, if one renders it (the SN statistics read it).
+    pub waymo_jobs: Vec<String>,
 }
 
 fn data_jobs(p: &Profile, src: &Sources, jobs: &mut Vec<Job>) -> Data {
@@ -297,6 +302,8 @@ fn data_jobs(p: &Profile, src: &Sources, jobs: &mut Vec<Job>) -> Data {
     // A given CrashD set is not rendered; a native one is converted by a job (after the rendered sets).
     let (crashd_root, b) = sim("crashd", p.crashd_scenes, seed("crashd"), &src.crashd);
     let (waymo, c) = sim("waymo", p.waymo_frames, seed("waymo"), &src.waymo);
+    let kitti_jobs: Vec<String> = a.iter().cloned().collect();
+    let waymo_jobs: Vec<String> = c.iter().cloned().collect();
     names.extend([a, b, c].into_iter().flatten());
     let crashd = match &src.crashd {
         Some(g) if src.crashd_native => {
@@ -317,7 +324,7 @@ fn data_jobs(p: &Profile, src: &Sources, jobs: &mut Vec<Job>) -> Data {
         Some(_) => crashd_root,
         None => crashd_root.join("kitti"),
     };
-    Data { kitti, crashd, waymo, jobs: names }
+    Data { kitti, crashd, waymo, jobs: names, kitti_jobs, waymo_jobs }
 }
 
 /// The bank a seed's 3D-VField rows train with, and the no-learn one.
@@ -343,6 +350,14 @@ fn learn_toml(p: &Profile, variant: &str, variants: usize, seed: u64) -> String 
     )
 }
 
+/// The cache of the baselines' adversarial examples, one for the whole run (relative to the run folder): the rows
+/// and ASR attacks of L2, removal and generation find each other's first optimisation of a batch there
+/// (`vfield_core::adversarial`). Its folders are keyed by the detector's weights and the budget, so a job whose
+/// inputs changed never reads a stale example.
+pub fn examples_root() -> PathBuf {
+    PathBuf::from("examples")
+}
+
 /// The run folder of a row's detector.
 pub fn run_dir(row: &str, seed: u64) -> PathBuf {
     job_dir(&format!("train-{row}-s{seed}")).join("run")
@@ -360,7 +375,7 @@ pub fn jobs(p: &Profile, src: &Sources, rows: &[Row], seeds: u64) -> Result<Vec<
     if with_sn {
         jobs.push(Job {
             name: "sn-delta".into(),
-            deps: data.jobs.clone(),
+            deps: [data.kitti_jobs.clone(), data.waymo_jobs.clone()].concat(),
             steps: vec![Step::Vfield {
                 args: args(&["stats", "sizes", "--source", &s(&data.kitti), "--target", &s(&data.waymo)]),
                 capture: Some(sn_file.clone()),
@@ -390,7 +405,7 @@ pub fn jobs(p: &Profile, src: &Sources, rows: &[Row], seeds: u64) -> Result<Vec<
             let cfg = job_dir(&name).join("learn.toml");
             jobs.push(Job {
                 name: name.clone(),
-                deps: [data.jobs.clone(), vec![standard_job.clone()]].concat(),
+                deps: [data.kitti_jobs.clone(), vec![standard_job.clone()]].concat(),
                 steps: vec![
                     Step::Text { path: cfg.clone(), text: learn_toml(p, "full", p.variants, seed) },
                     Step::Vfield {
@@ -431,7 +446,7 @@ pub fn jobs(p: &Profile, src: &Sources, rows: &[Row], seeds: u64) -> Result<Vec<
             let cfg = job_dir(&name).join("learn.toml");
             jobs.push(Job {
                 name: name.clone(),
-                deps: [data.jobs.clone(), vec![standard_job.clone()]].concat(),
+                deps: [data.kitti_jobs.clone(), vec![standard_job.clone()]].concat(),
                 steps: vec![
                     Step::Text { path: cfg.clone(), text: learn_toml(p, variant, 1, seed) },
                     Step::Vfield {
@@ -463,7 +478,7 @@ pub fn jobs(p: &Profile, src: &Sources, rows: &[Row], seeds: u64) -> Result<Vec<
             cfg.train.epochs = p.epochs;
             cfg.train.seed = seed;
             let mut aug = vfield_detect::config::standard_augment(p.sample_count);
-            let mut deps = data.jobs.clone();
+            let mut deps = data.kitti_jobs.clone();
             let mut sn_at = None;
             match *id {
                 "no-augm" => aug.retain(|a| matches!(a, AugmentStep::RangeFilter | AugmentStep::PointShuffle)),
@@ -485,7 +500,7 @@ pub fn jobs(p: &Profile, src: &Sources, rows: &[Row], seeds: u64) -> Result<Vec<
                         AugmentStep::Adversarial {
                             method: method.to_string(),
                             detector: standard.clone(),
-                            cache: job_dir(&name).join("examples"),
+                            cache: examples_root(),
                             fraction: None,
                             iterations: p.baseline_iterations,
                         },
@@ -613,7 +628,7 @@ pub fn jobs(p: &Profile, src: &Sources, rows: &[Row], seeds: u64) -> Result<Vec<
         // learned on it as the paper's were) and Table 5 (the four field variants).
         let mut attacks: Vec<(String, Vec<String>, Vec<String>)> = Vec::new();
         for method in BASELINES.iter().filter(|m| rows.iter().any(|r| r.id == **m)) {
-            let mut a = vec!["--method".to_string(), (*method).to_string()];
+            let mut a = vec!["--method".to_string(), (*method).to_string(), "--cache".to_string(), s(&examples_root())];
             if let Some(it) = p.baseline_iterations {
                 a.extend(["--iterations".to_string(), it.to_string()]);
             }
@@ -651,7 +666,7 @@ pub fn jobs(p: &Profile, src: &Sources, rows: &[Row], seeds: u64) -> Result<Vec<
             let cost = if what.starts_with("field") { 1.0 } else { train_cost * 0.2 };
             jobs.push(Job {
                 name,
-                deps: [data.jobs.clone(), deps].concat(),
+                deps: [data.kitti_jobs.clone(), deps].concat(),
                 steps: vec![Step::Vfield { args: a, capture: None }],
                 cost,
             });
@@ -662,7 +677,7 @@ pub fn jobs(p: &Profile, src: &Sources, rows: &[Row], seeds: u64) -> Result<Vec<
             let dir = job_dir(&name);
             jobs.push(Job {
                 name: name.clone(),
-                deps: [data.jobs.clone(), vec![full.0.clone()]].concat(),
+                deps: [data.kitti_jobs.clone(), vec![full.0.clone()]].concat(),
                 steps: vec![Step::Vfield {
                     args: args(&[
                         "render",
@@ -750,6 +765,28 @@ mod tests {
             }
             assert!(n.contains(&format!("bank-s{seed}")) && n.contains(&format!("fields-s{seed}-1of2")));
         }
+        // Training, fields, banks and attacks read the KITTI-like set alone, so another test set retrains nothing;
+        // the evaluations need every set, the SN statistics the Waymo-like one too.
+        for j in &js {
+            let data: Vec<&String> = j.deps.iter().filter(|d| d.starts_with("data-")).collect();
+            let expected: &[&str] = if j.name.starts_with("eval-") {
+                &["data-kitti", "data-crashd", "data-waymo"]
+            } else if j.name == "sn-delta" {
+                &["data-kitti", "data-waymo"]
+            } else if j.name.starts_with("train-")
+                || j.name.starts_with("fields-")
+                || j.name.starts_with("bank-no")
+                || j.name.starts_with("bank-unleash")
+                || j.name.starts_with("bank-ray")
+                || j.name.starts_with("asr-")
+                || j.name.starts_with("figure-")
+            {
+                &["data-kitti"]
+            } else {
+                &[]
+            };
+            assert_eq!(data, expected, "{}", j.name);
+        }
         // Only the standard row: no field, no SN, no attack.
         let std = names(&["standard"], 1, &Sources::default());
         assert_eq!(std, ["data-kitti", "data-crashd", "data-waymo", "train-standard-s0", "eval-standard-s0"]);
@@ -792,6 +829,18 @@ mod tests {
         assert_eq!(kinds("standard")[0], "GtSampling");
         assert_eq!(kinds("vfield")[0], "Vfield");
         assert_eq!(kinds("l2")[0], "Adversarial");
+        // The baselines' rows and attacks share one cache of examples, where L2, removal and generation find each
+        // other's first optimisation.
+        for row in BASELINES {
+            match &cfg(row).0.augment[0] {
+                AugmentStep::Adversarial { cache, .. } => assert_eq!(cache, &examples_root(), "{row}"),
+                other => panic!("{other:?}"),
+            }
+            let j = js.iter().find(|j| j.name == format!("asr-{row}-s0")).unwrap();
+            let Step::Vfield { args, .. } = &j.steps[0] else { panic!("{:?}", j.steps[0]) };
+            let at = args.iter().position(|a| a == "--cache").unwrap();
+            assert_eq!(args[at + 1], s(&examples_root()), "{row}");
+        }
         let (c, sn, at) = cfg("vfield-sn");
         assert_eq!((sn.is_some(), at, c.train.seed, c.train.epochs), (true, 1, 0, p.epochs));
         assert!(cfg("standard").1.is_none());
