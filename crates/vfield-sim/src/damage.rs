@@ -51,13 +51,16 @@ pub enum Severity {
 }
 
 impl Severity {
-    /// Peak intrusion depth for a normal car, metres.
+    /// Peak intrusion depth for a normal car, metres (before the caps of [`Damage::apply`]).
     #[must_use]
-    pub fn depth_m(self) -> f64 {
-        match self {
-            Self::Light => 0.10,
-            Self::Moderate => 0.25,
-            Self::Hard => 0.45,
+    pub fn depth_m(self, kind: DamageKind) -> f64 {
+        match (self, kind) {
+            (Self::Light, DamageKind::Linear) => 0.55,
+            (Self::Moderate, DamageKind::Linear) => 0.72,
+            (Self::Hard, DamageKind::Linear) => 0.90,
+            (Self::Light, DamageKind::TBone) => 0.27,
+            (Self::Moderate, DamageKind::TBone) => 0.31,
+            (Self::Hard, DamageKind::TBone) => 0.34,
         }
     }
 
@@ -65,12 +68,12 @@ impl Severity {
     #[must_use]
     pub fn radius_m(self, kind: DamageKind) -> f64 {
         match (self, kind) {
-            (Self::Light, DamageKind::Linear) => 0.45,
-            (Self::Moderate, DamageKind::Linear) => 0.65,
-            (Self::Hard, DamageKind::Linear) => 0.90,
-            (Self::Light, DamageKind::TBone) => 0.60,
-            (Self::Moderate, DamageKind::TBone) => 0.85,
-            (Self::Hard, DamageKind::TBone) => 1.10,
+            (Self::Light, DamageKind::Linear) => 1.00,
+            (Self::Moderate, DamageKind::Linear) => 1.15,
+            (Self::Hard, DamageKind::Linear) => 1.40,
+            (Self::Light, DamageKind::TBone) => 1.10,
+            (Self::Moderate, DamageKind::TBone) => 1.35,
+            (Self::Hard, DamageKind::TBone) => 1.80,
         }
     }
 }
@@ -136,9 +139,10 @@ impl Damage {
             ImpactSide::Left | ImpactSide::Right => width,
         };
         // Capped so that nothing within 0.15 m of the centre plane moves (seat backs sit there).
-        let crumple =
-            (3.0 * self.severity.depth_m() * scale + 0.3).min(0.45 * along_extent).min(0.5 * along_extent - 0.15);
-        let depth = (self.severity.depth_m() * scale).min(crumple / 2.2);
+        let crumple = (3.0 * self.severity.depth_m(self.kind) * scale + 0.3)
+            .min(0.45 * along_extent)
+            .min(0.5 * along_extent - 0.15);
+        let depth = (self.severity.depth_m(self.kind) * scale).min(crumple / 2.2);
         let radius = self.severity.radius_m(self.kind) * scale.sqrt();
         let n = self.side.normal();
         // Impact centre on the face.

@@ -100,6 +100,25 @@ impl DatasetKind {
             Self::Waymo => "waymo",
         }
     }
+
+    /// The kind of a name.
+    #[must_use]
+    pub fn from_name(name: &str) -> Option<Self> {
+        [Self::Kitti, Self::Crashd, Self::Waymo].into_iter().find(|k| k.name() == name)
+    }
+
+    /// The version of what the simulator renders for this kind. It changes whenever the same options give other
+    /// files (the test `tests/datasets.rs`, `each_render_version_names_what_is_rendered`, holds a summary of each
+    /// kind's smoke files beside its version and fails until both are updated), so that a benchmark's dataset job,
+    /// whose fingerprint includes it, renders again after such a change. CrashD-like 2: the damage calibrated to
+    /// the paper's (docs/SIM.md, "Damage").
+    #[must_use]
+    pub fn render_version(self) -> u32 {
+        match self {
+            Self::Kitti | Self::Waymo => 1,
+            Self::Crashd => 2,
+        }
+    }
 }
 
 /// Named sizes.

@@ -142,6 +142,57 @@ fn same_seed_same_bytes_whatever_the_thread_count() {
     assert!(differing > fa.len() / 2, "another seed changed only {differing} files");
 }
 
+/// A summary of a dataset's files that any change of the renderer moves and the last bits of the platform's maths
+/// do not: every file's name and size, and the label files' contents (two decimals). FNV-1a.
+fn summary(root: &std::path::Path) -> u64 {
+    let mut h = 0xcbf2_9ce4_8422_2325u64;
+    let mut eat = |bytes: &[u8]| {
+        for b in bytes {
+            h ^= u64::from(*b);
+            h = h.wrapping_mul(0x0100_0000_01b3);
+        }
+    };
+    for (name, bytes) in files(root) {
+        eat(name.as_bytes());
+        eat(&(bytes.len() as u64).to_le_bytes());
+        if name.contains("label_") && name.ends_with(".txt") {
+            eat(&bytes);
+        }
+    }
+    h
+}
+
+#[test]
+fn each_render_version_names_what_is_rendered() {
+    // (kind, the version these files are, their summary): when the renderer's output changes, bump
+    // `DatasetKind::render_version` and write the new summary and version here. (CrashD-like version 1, the
+    // damage before its calibration, was 0x88e4_89a0_d228_ea9f.)
+    let rendered = [
+        (DatasetKind::Kitti, 1, 0xa369_7933_c617_8fda),
+        (DatasetKind::Crashd, 2, 0x5449_3788_2b16_2179),
+        (DatasetKind::Waymo, 1, 0xad8b_9c68_f9bc_38f9),
+    ];
+    let dir = tempfile::tempdir().unwrap();
+    let mut wrong = Vec::new();
+    for (kind, version, expected) in rendered {
+        let out = dir.path().join(kind.name());
+        let opts = SimOptions { frames: 2, ..SimOptions::from_profile(kind, Profile::Smoke, 11, &out) };
+        dataset::generate(&opts, &|_| {}).unwrap();
+        let got = summary(&out);
+        if got != expected || version != kind.render_version() {
+            wrong.push(format!(
+                "{}: files {got:#018x} (expected {expected:#018x}), version {} (here {version})",
+                kind.name(),
+                kind.render_version()
+            ));
+        }
+    }
+    assert!(
+        wrong.is_empty(),
+        "the renderer's output changed: bump DatasetKind::render_version and update this table: {wrong:?}"
+    );
+}
+
 #[test]
 fn the_generator_is_a_frame_source() {
     let src = SimSource { kind: DatasetKind::Crashd, seed: 5, frames: 1, street: StreetConfig::default() };

@@ -276,23 +276,32 @@ fn data_jobs(p: &Profile, src: &Sources, jobs: &mut Vec<Job>) -> Data {
         }
         let name = format!("data-{kind}");
         let out = job_dir(&name).join("ds");
+        // The renderer's version is part of what the job runs: a simulator that renders other bytes renders
+        // the set again (and every job that reads it runs again).
+        let version = vfield_sim::dataset::DatasetKind::from_name(kind).map_or(0, |k| k.render_version());
         jobs.push(Job {
             name: name.clone(),
             deps: Vec::new(),
-            steps: vec![Step::Vfield {
-                args: args(&[
-                    "sim",
-                    kind,
-                    "--frames",
-                    &frames.to_string(),
-                    "--seed",
-                    &seed.to_string(),
-                    "--out",
-                    &s(&out),
-                    "--quiet",
-                ]),
-                capture: None,
-            }],
+            steps: vec![
+                Step::Text {
+                    path: job_dir(&name).join("renderer.txt"),
+                    text: format!("vfield sim {kind}: renderer version {version}\n"),
+                },
+                Step::Vfield {
+                    args: args(&[
+                        "sim",
+                        kind,
+                        "--frames",
+                        &frames.to_string(),
+                        "--seed",
+                        &seed.to_string(),
+                        "--out",
+                        &s(&out),
+                        "--quiet",
+                    ]),
+                    capture: None,
+                },
+            ],
             cost: frames as f64 * 0.02,
         });
         (out, Some(name))
@@ -786,6 +795,16 @@ mod tests {
                 &[]
             };
             assert_eq!(data, expected, "{}", j.name);
+        }
+        // A rendered set's job holds the renderer's version, so a simulator that renders other bytes renders it again.
+        for kind in [vfield_sim::dataset::DatasetKind::Kitti, vfield_sim::dataset::DatasetKind::Crashd] {
+            let j = js.iter().find(|j| j.name == format!("data-{}", kind.name())).unwrap();
+            let version = format!("renderer version {}", kind.render_version());
+            assert!(
+                j.steps.iter().any(|st| matches!(st, Step::Text { text, .. } if text.contains(&version))),
+                "{}",
+                j.name
+            );
         }
         // Only the standard row: no field, no SN, no attack.
         let std = names(&["standard"], 1, &Sources::default());
