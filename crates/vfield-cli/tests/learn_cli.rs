@@ -125,7 +125,28 @@ fn learn_inspect_shard_merge_attack() {
     assert_eq!(report["budget"]["iterations"], 2);
     assert!(report["seconds_per_object"].as_f64().unwrap() > 0.0);
     let again = vfield(&args);
-    assert!(again.contains(&format!("0 frames attacked now, {} reused", val.lines().count())), "{again}");
+    let reused = format!("0 frames attacked now (0 batches from a kept L2 stage), {} reused", val.lines().count());
+    assert!(again.contains(&reused), "{again}");
+    // L2 in the same cache starts every batch from the stage removal kept, and reports the time it took.
+    let l2_out = st.dir.join("l2");
+    let l2_args: Vec<&str> = args
+        .iter()
+        .map(|a| {
+            if *a == "removal" {
+                "l2"
+            } else if *a == s(&removal) {
+                s(&l2_out)
+            } else {
+                a
+            }
+        })
+        .collect();
+    let l2 = vfield(&l2_args);
+    let attacked_now = format!("l2: {} frames attacked now (", val.lines().count());
+    assert!(l2.contains(&attacked_now) && !l2.contains("(0 batches from a kept L2 stage)"), "{l2}");
+    let l2_report: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(l2_out.join("attack.json")).unwrap()).unwrap();
+    assert!(l2_report["seconds_per_object"].as_f64().unwrap() > 0.0);
     // --bank belongs to --method vfield.
     let err = common::fails(&[
         "attack",
@@ -164,9 +185,16 @@ fn learn_inspect_shard_merge_attack() {
     let run2 = st.dir.join("run-augmented");
     let args = ["train", "--config", s(&augmented), "--data", s(&st.data), "--out", s(&run2), "--quiet"];
     let out = vfield(&args);
-    assert!(out.contains(&format!("adversarial:removal: {train_ids} examples computed, 0 reused")), "{out}");
+    assert!(
+        out.contains(&format!(
+            "adversarial:removal: {train_ids} examples computed (0 batches from a kept L2 stage), 0 reused"
+        )),
+        "{out}"
+    );
     let resumed = vfield(&[&args[..], &["--resume"]].concat());
-    assert!(resumed.contains(&format!("adversarial:removal: 0 examples computed, {train_ids} reused")), "{resumed}");
+    let resumed_line =
+        format!("adversarial:removal: 0 examples computed (0 batches from a kept L2 stage), {train_ids} reused");
+    assert!(resumed.contains(&resumed_line), "{resumed}");
     // The adversarial step must come before GT sampling and the global transforms.
     let late = cfg_text.replace(
         "[[augment]]\nkind = \"point_shuffle\"",
