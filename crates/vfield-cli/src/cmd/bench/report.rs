@@ -255,11 +255,24 @@ pub fn markdown(plan: &Plan, recs: &[Record], figures: &[(String, PathBuf)]) -> 
     let mut md = String::new();
     let p = &plan.profile;
     let _ = writeln!(md, "# vfield bench kitti: {} profile\n", p.name);
+    // The seeds whose evaluations are done: a run still going (or a shard's folder) reports what it has.
+    let evaluated: std::collections::BTreeSet<u64> =
+        recs.iter().filter(|r| r.domain == "kitti").map(|r| r.seed).collect();
+    let seeds = if evaluated.len() as u64 == plan.seeds {
+        format!("{} seed(s)", plan.seeds)
+    } else {
+        format!(
+            "**{} of the run's {} seeds evaluated so far** (seeds {:?}; a cell is over the seeds it has)",
+            evaluated.len(),
+            plan.seeds,
+            evaluated
+        )
+    };
     let _ = writeln!(
         md,
-        "{} seed(s); detector network `{}`, {} epochs per row; fields G = 12 x N = {}, {} learning epochs; {} bootstrap \
+        "{seeds}; detector network `{}`, {} epochs per row; fields G = 12 x N = {}, {} learning epochs; {} bootstrap \
          resamples per interval. Car 3D AP R40 (R11 in metrics.json), percent.\n",
-        plan.seeds, p.network, p.epochs, p.variants, p.learn_epochs, p.bootstrap
+        p.network, p.epochs, p.variants, p.learn_epochs, p.bootstrap
     );
     let source = |given: &Option<PathBuf>, sim: String| given.as_ref().map_or(sim, |g| format!("`{}`", g.display()));
     let seed = |k: &str| super::plan::SIM_SEEDS.iter().find(|(n, _)| *n == k).map_or(0, |(_, s)| *s);
@@ -301,7 +314,7 @@ pub fn markdown(plan: &Plan, recs: &[Record], figures: &[(String, PathBuf)]) -> 
         format!(
             "mean ± std over {} seeds; **bold**: differs from the standard row by more than twice the larger of the \
              two stds",
-            plan.seeds
+            evaluated.len()
         )
     } else {
         "one seed: the value with its 95 % bootstrap interval over frames (differences between rows need `--seeds \
@@ -509,4 +522,46 @@ pub fn write(root: &Path, plan: &Plan) -> Result<PathBuf> {
     let path = root.join("report.md");
     crashd_io::write_atomic(&path, md.as_bytes())?;
     Ok(path)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::super::plan::{Profile, Sources, row};
+    use super::*;
+
+    fn moderate(seed: u64, ap: f64) -> Record {
+        Record {
+            row: "standard".into(),
+            seed,
+            domain: "kitti".into(),
+            group: String::new(),
+            class: "Car".into(),
+            metric: "3d".into(),
+            iou: 0.7,
+            difficulty: "moderate".into(),
+            ap_r40: ap,
+            ap_r11: None,
+            num_gt: None,
+            ci: None,
+            counts: None,
+        }
+    }
+
+    #[test]
+    fn a_run_still_going_reports_the_seeds_it_has() {
+        let plan = Plan {
+            profile: Profile::named("smoke").unwrap(),
+            seeds: 3,
+            row_ids: vec!["standard".into()],
+            sources: Sources::default(),
+            rows: vec![row("standard").unwrap()],
+        };
+        let two = [moderate(0, 60.0), moderate(1, 62.0)];
+        let md = markdown(&plan, &two, &[]);
+        assert!(md.contains("2 of the run's 3 seeds evaluated so far** (seeds {0, 1}"), "{md}");
+        assert!(md.contains("mean ± std over 2 seeds") && md.contains("61.00 ± 1.41"), "{md}");
+        let three = [moderate(0, 60.0), moderate(1, 62.0), moderate(2, 61.0)];
+        let md = markdown(&plan, &three, &[]);
+        assert!(md.contains("3 seed(s);") && !md.contains("so far") && md.contains("mean ± std over 3 seeds"), "{md}");
+    }
 }
