@@ -255,9 +255,13 @@ pub fn markdown(plan: &Plan, recs: &[Record], figures: &[(String, PathBuf)]) -> 
     let mut md = String::new();
     let p = &plan.profile;
     let _ = writeln!(md, "# vfield bench kitti: {} profile\n", p.name);
-    // The seeds whose evaluations are done: a run still going (or a shard's folder) reports what it has.
-    let evaluated: std::collections::BTreeSet<u64> =
-        recs.iter().filter(|r| r.domain == "kitti").map(|r| r.seed).collect();
+    // The seeds whose evaluations are done (not just a training loss or an ASR): a run still going (or a shard's
+    // folder) reports what it has.
+    let evaluated: std::collections::BTreeSet<u64> = recs
+        .iter()
+        .filter(|r| r.domain == "kitti" && r.metric != "train_loss" && r.metric != "asr")
+        .map(|r| r.seed)
+        .collect();
     let seeds = if evaluated.len() as u64 == plan.seeds {
         format!("{} seed(s)", plan.seeds)
     } else {
@@ -556,7 +560,9 @@ mod tests {
             sources: Sources::default(),
             rows: vec![row("standard").unwrap()],
         };
-        let two = [moderate(0, 60.0), moderate(1, 62.0)];
+        // Seed 2 has trained (its loss is a record) but is not evaluated yet.
+        let loss = Record { metric: "train_loss".into(), iou: 0.0, difficulty: String::new(), ..moderate(2, 0.7) };
+        let two = [moderate(0, 60.0), moderate(1, 62.0), loss];
         let md = markdown(&plan, &two, &[]);
         assert!(md.contains("2 of the run's 3 seeds evaluated so far** (seeds {0, 1}"), "{md}");
         assert!(md.contains("mean ± std over 2 seeds") && md.contains("61.00 ± 1.41"), "{md}");
