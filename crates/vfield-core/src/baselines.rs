@@ -129,7 +129,8 @@ pub struct Budget {
     pub min_score: f32,
     /// Frames per forward pass.
     pub batch_size: usize,
-    /// Seed of the initial displacements (mixed with each frame's position).
+    /// Seed of the initial displacements, mixed with the position of the batch's first frame in the list given to
+    /// [`attack_samples`] (`adversarial::prepare` gives one batch at a time, so position 0: docs/METHOD.md).
     pub seed: u64,
 }
 
