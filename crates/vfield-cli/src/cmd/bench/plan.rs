@@ -278,7 +278,7 @@ fn data_jobs(p: &Profile, src: &Sources, jobs: &mut Vec<Job>) -> Data {
         let out = job_dir(&name).join("ds");
         // The renderer's version is part of what the job runs: a simulator that renders other bytes renders
         // the set again (and every job that reads it runs again).
-        let version = vfield_sim::dataset::DatasetKind::from_name(kind).map_or(0, |k| k.render_version());
+        let version = renderer_version(kind);
         jobs.push(Job {
             name: name.clone(),
             deps: Vec::new(),
@@ -334,6 +334,12 @@ fn data_jobs(p: &Profile, src: &Sources, jobs: &mut Vec<Job>) -> Data {
         None => crashd_root.join("kitti"),
     };
     Data { kitti, crashd, waymo, jobs: names, kitti_jobs, waymo_jobs }
+}
+
+/// The simulator's renderer version of a dataset kind (`kitti`, `crashd`, `waymo`): what a data job's fingerprint
+/// and the report's sources name.
+pub fn renderer_version(kind: &str) -> u32 {
+    vfield_sim::dataset::DatasetKind::from_name(kind).map_or(0, |k| k.render_version())
 }
 
 /// The bank a seed's 3D-VField rows train with, and the no-learn one.

@@ -308,7 +308,7 @@ pub fn markdown(plan: &Plan, recs: &[Record], figures: &[(String, PathBuf)]) -> 
         ),
     ];
     for (given, column, like, kind, frames, rule) in sets {
-        let version = vfield_sim::dataset::DatasetKind::from_name(kind).map_or(0, |k| k.render_version());
+        let version = super::plan::renderer_version(kind);
         let sim =
             format!("{like}, `vfield sim {kind} --frames {frames} --seed {}`, renderer version {version}", seed(kind));
         let _ = writeln!(md, "- {column}: {} ({rule})", source(given, sim));
