@@ -53,6 +53,32 @@ impl CarModel {
     pub const US: [CarModel; 6] =
         [Self::FullSizeSedan, Self::Crossover, Self::LargeSuv, Self::Pickup, Self::Minivan, Self::FullSizeVan];
 
+    /// How a CrashD-like lot of rare cars draws its styles: weights out of [`Self::CRASHD_RARE_TOTAL`]. CrashD's
+    /// rare cars "resemble old cars from various regions, and also include a wedge-shaped sports car" (the paper's
+    /// supplementary), so the two old saloons take most draws and the three styles whose size is far from every
+    /// KITTI car (the tiny city car, the wedge, the microvan) the rest. The share of those three is the one number
+    /// calibrated (docs/EVALUATION.md, "The rare shapes' gap calibrated"): a standard-recipe detector that no table
+    /// reports finds them at IoU 0.7 almost never, the old saloons mostly, and the paper's PointPillars scores rare
+    /// clean cars at 52 % of normal clean ones. The KITTI-like and Waymo-like streets draw [`Self::RARE`] evenly.
+    pub const CRASHD_RARE_MIX: [(CarModel, usize); 5] =
+        [(Self::BoxyOld, 17), (Self::Muscle, 17), (Self::CityCar, 2), (Self::WedgeSports, 2), (Self::Microvan, 2)];
+    /// The sum of [`Self::CRASHD_RARE_MIX`]'s weights.
+    pub const CRASHD_RARE_TOTAL: usize = 40;
+
+    /// The rare style of a CrashD-like draw `draw` in `0..CRASHD_RARE_TOTAL` ([`Self::CRASHD_RARE_MIX`]); a larger
+    /// draw gives the last style.
+    #[must_use]
+    pub fn crashd_rare(draw: usize) -> CarModel {
+        let mut left = draw;
+        for (model, weight) in Self::CRASHD_RARE_MIX {
+            if left < weight {
+                return model;
+            }
+            left -= weight;
+        }
+        Self::CRASHD_RARE_MIX[Self::CRASHD_RARE_MIX.len() - 1].0
+    }
+
     /// Whether this style is *rare*.
     #[must_use]
     pub fn is_rare(self) -> bool {
@@ -665,6 +691,21 @@ mod tests {
                 }
             }
         }
+    }
+
+    #[test]
+    fn the_crashd_rare_mix_draws_every_rare_style_by_its_weight() {
+        let total: usize = CarModel::CRASHD_RARE_MIX.iter().map(|(_, w)| w).sum();
+        assert_eq!(total, CarModel::CRASHD_RARE_TOTAL);
+        let mut counts = std::collections::HashMap::new();
+        for draw in 0..CarModel::CRASHD_RARE_TOTAL {
+            *counts.entry(CarModel::crashd_rare(draw)).or_insert(0usize) += 1;
+        }
+        for model in CarModel::RARE {
+            let weight = CarModel::CRASHD_RARE_MIX.iter().find(|(m, _)| *m == model).map(|(_, w)| *w);
+            assert_eq!(counts.get(&model).copied(), weight, "{}", model.name());
+        }
+        assert_eq!(CarModel::crashd_rare(CarModel::CRASHD_RARE_TOTAL + 3), CarModel::Microvan);
     }
 
     #[test]

@@ -111,12 +111,12 @@ impl DatasetKind {
     /// files (the test `tests/datasets.rs`, `each_render_version_names_what_is_rendered`, holds a summary of each
     /// kind's smoke files beside its version and fails until both are updated), so that a benchmark's dataset job,
     /// whose fingerprint includes it, renders again after such a change. CrashD-like 2: the damage calibrated to
-    /// the paper's (docs/SIM.md, "Damage").
+    /// the paper's (docs/SIM.md, "Damage"); 3: rare lots draw their styles by `CarModel::CRASHD_RARE_MIX`.
     #[must_use]
     pub fn render_version(self) -> u32 {
         match self {
             Self::Kitti | Self::Waymo => 1,
-            Self::Crashd => 2,
+            Self::Crashd => 3,
         }
     }
 }

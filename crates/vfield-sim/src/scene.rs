@@ -632,8 +632,12 @@ pub fn crash_pair(seed: u64, category: CrashCategory) -> CrashPair {
     let mut occupied = vec![ego_box()];
     for &slot in slots.iter().take(n) {
         for _attempt in 0..15 {
-            let models = if category.rare { CarModel::RARE } else { CarModel::NORMAL };
-            let shape = CarShape::random(models[rng.below(5)], &mut rng);
+            let model = if category.rare {
+                CarModel::crashd_rare(rng.below(CarModel::CRASHD_RARE_TOTAL))
+            } else {
+                CarModel::NORMAL[rng.below(5)]
+            };
+            let shape = CarShape::random(model, &mut rng);
             let damage = Damage::random(category.kind, category.severity, category.rare, &mut rng);
             let az = (-90.0 + (slot as f64 + rng.uniform(0.15, 0.85)) * 7.2).to_radians();
             let dist = rng.uniform(10.0, 40.0);

@@ -11,7 +11,8 @@ use vfield_sim::dataset::{
     self, DatasetKind, Profile, SimOptions, SimSource, crash_category, crashd_calib, kitti_objects, render_crash_pair,
     render_kitti_frame,
 };
-use vfield_sim::scene::StreetConfig;
+use vfield_sim::noise;
+use vfield_sim::scene::{self, StreetConfig};
 
 #[test]
 fn kitti_smoke_dataset_reads_back_exactly() {
@@ -162,14 +163,44 @@ fn summary(root: &std::path::Path) -> u64 {
     h
 }
 
+/// FNV-1a over the style and the box of every car in a lot of each of the 12 CrashD classes
+/// (`scene::crash_pair` with the dataset's frame seeds of `seed`), without rendering a sweep.
+fn crashd_lots_summary(seed: u64) -> u64 {
+    let mut h: u64 = 0xcbf2_9ce4_8422_2325;
+    for index in 0..12 {
+        let pair = scene::crash_pair(noise::mix(seed, index as u64), crash_category(index));
+        for object in &pair.clean.objects {
+            let car = object.car.as_ref().expect("a lot holds cars");
+            let b = &object.box3;
+            let text = format!(
+                "{index} {} {:.4} {:.4} {:.4} {:.4} {:.4} {:.4} {:.4};",
+                car.shape.model.name(),
+                b.center[0],
+                b.center[1],
+                b.center[2],
+                b.size[0],
+                b.size[1],
+                b.size[2],
+                b.yaw
+            );
+            for byte in text.bytes() {
+                h ^= u64::from(byte);
+                h = h.wrapping_mul(0x0100_0000_01b3);
+            }
+        }
+    }
+    h
+}
+
 #[test]
 fn each_render_version_names_what_is_rendered() {
     // (kind, the version these files are, their summary): when the renderer's output changes, bump
     // `DatasetKind::render_version` and write the new summary and version here. (CrashD-like version 1, the
-    // damage before its calibration, was 0x88e4_89a0_d228_ea9f.)
+    // damage before its calibration, was 0x88e4_89a0_d228_ea9f without the lots' summary; version 2, rare styles
+    // drawn evenly, 0x6c6a_c90e_3efb_1833 with it.)
     let rendered = [
         (DatasetKind::Kitti, 1, 0xa369_7933_c617_8fda),
-        (DatasetKind::Crashd, 2, 0x5449_3788_2b16_2179),
+        (DatasetKind::Crashd, 3, 0xe955_0d15_6360_3db6),
         (DatasetKind::Waymo, 1, 0xad8b_9c68_f9bc_38f9),
     ];
     let dir = tempfile::tempdir().unwrap();
@@ -178,7 +209,12 @@ fn each_render_version_names_what_is_rendered() {
         let out = dir.path().join(kind.name());
         let opts = SimOptions { frames: 2, ..SimOptions::from_profile(kind, Profile::Smoke, 11, &out) };
         dataset::generate(&opts, &|_| {}).unwrap();
-        let got = summary(&out);
+        let mut got = summary(&out);
+        if kind == DatasetKind::Crashd {
+            // Two frames render one lot of the first class; the cars of a lot of every class (styles and sizes,
+            // no sweep) pin what the other eleven would hold.
+            got ^= crashd_lots_summary(11);
+        }
         if got != expected || version != kind.render_version() {
             wrong.push(format!(
                 "{}: files {got:#018x} (expected {expected:#018x}), version {} (here {version})",

@@ -1,0 +1,61 @@
+"""Summarise scripts/bench_box_errors.sh's `vfield eval --box-errors` outputs: per set and row, the APs, the
+oracle 3D AP with the matched boxes' vertical extent from the ground truth, the median absolute box errors and the
+signed mean along the view ray (positive: the box lies farther from the sensor than the ground truth),
+each the mean over the seeds with the seeds' own values. Standard library only.
+Usage: python3 scripts/bench_box_errors.py OUT "ROW ..." "SEED ..."
+"""
+import re
+import statistics
+import sys
+
+PARAMS = ["across the ray", "along the ray", "bottom", "top", "length", "width", "height"]
+
+
+def parse(path):
+    text = open(path, encoding="utf-8").read()
+    out = {}
+    for p in PARAMS:
+        m = re.search(r"\| " + re.escape(p) + r" \| ([+-][\d.]+) \| ([\d.]+) \| ([\d.]+) \|", text)
+        if m is None:
+            raise SystemExit(f"{path}: no box-error line for {p!r}")
+        out[p] = float(m.group(2))
+        out[p + " (signed mean)"] = float(m.group(1))
+    for key, label in [("ap", "as predicted"), ("ap_vertical", "vertical (bottom, height)")]:
+        m = re.search(r"\| " + re.escape(label) + r" \| ([\d.]+) \| ([\d.]+) \|", text)
+        if m is None:
+            raise SystemExit(f"{path}: no oracle line {label!r}")
+        out[key] = (float(m.group(1)), float(m.group(2)))
+    m = re.search(r"\((\d+) of (\d+) ground-truth boxes matched", text)
+    out["matched"] = int(m.group(1)) if m else 0
+    return out
+
+
+def cell(values, scale=1.0, digits=2):
+    vals = [v * scale for v in values]
+    mean = statistics.mean(vals)
+    return f"{mean:.{digits}f} ({' / '.join(f'{v:.{digits}f}' for v in vals)})"
+
+
+def main():
+    out, rows, seeds = sys.argv[1], sys.argv[2].split(), sys.argv[3].split()
+    names = {"kitti": "KITTI-like val, moderate", "clean": "CrashD-like normal clean, visible",
+             "crash": "CrashD-like normal crash, visible"}
+    for group, title in names.items():
+        print(f"\n### {title}\n")
+        print("| row | BEV AP | 3D AP | 3D AP, vertical from GT | median abs along the ray (cm) "
+              "| along the ray, signed mean (cm) | across the ray (cm) | bottom (cm) | top (cm) | length (cm) |")
+        print("|---|---|---|---|---|---|---|---|---|---|")
+        for row in rows:
+            try:
+                ds = [parse(f"{out}/{row}-s{s}-{group}.txt") for s in seeds]
+            except FileNotFoundError:
+                continue
+            cols = [cell([d["ap"][0] for d in ds]), cell([d["ap"][1] for d in ds]),
+                    cell([d["ap_vertical"][1] for d in ds])]
+            cols += [cell([d[p] for d in ds], 100.0, 1)
+                     for p in ["along the ray", "along the ray (signed mean)", "across the ray", "bottom", "top", "length"]]
+            print(f"| {row} | " + " | ".join(cols) + " |")
+
+
+if __name__ == "__main__":
+    main()
