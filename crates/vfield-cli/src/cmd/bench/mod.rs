@@ -150,7 +150,7 @@ fn kitti(a: &KittiArgs) -> Result<()> {
         bail!("--jobs needs at least 1");
     }
     let row_ids: Vec<String> = match &a.rows {
-        Some(r) => r.clone(),
+        Some(r) => canonical_rows(r.clone()),
         None => ROWS.iter().map(|r| r.id.to_string()).collect(),
     };
     let crashd = absolute(&a.crashd)?;
@@ -191,12 +191,8 @@ fn kitti(a: &KittiArgs) -> Result<()> {
                 old.seeds
             );
         }
-        for r in old.row_ids {
-            if !stored.row_ids.contains(&r) {
-                stored.row_ids.push(r);
-            }
-        }
-        stored.row_ids.sort_by_key(|id| ROWS.iter().position(|r| r.id == id.as_str()));
+        stored.row_ids.extend(old.row_ids);
+        stored.row_ids = canonical_rows(std::mem::take(&mut stored.row_ids));
     }
     crashd_io::write_atomic(&plan_path, serde_json::to_string_pretty(&stored)?.as_bytes())?;
     let exe = std::env::current_exe().context("locating the vfield executable")?;
@@ -225,4 +221,25 @@ fn kitti(a: &KittiArgs) -> Result<()> {
     let path = report::write(&root, &stored)?;
     println!("report: {}", path.display());
     Ok(())
+}
+
+/// Row ids in Table 1's order (`plan::ROWS`), each once, whatever order `--rows` named them in: the report and
+/// `bench.json` list rows in that order. Unknown ids come first, for `Plan::resolve` to refuse.
+fn canonical_rows(mut ids: Vec<String>) -> Vec<String> {
+    ids.sort_by_key(|id| ROWS.iter().position(|r| r.id == id.as_str()));
+    ids.dedup();
+    ids
+}
+
+#[cfg(test)]
+mod row_order_tests {
+    use super::canonical_rows;
+
+    #[test]
+    fn rows_take_table_ones_order_and_appear_once() {
+        let given = ["l2", "standard", "removal", "no-augm", "l2", "vfield-sn"].map(String::from).to_vec();
+        assert_eq!(canonical_rows(given), ["no-augm", "standard", "l2", "removal", "vfield-sn"]);
+        let unknown = ["vfield", "nonsense"].map(String::from).to_vec();
+        assert_eq!(canonical_rows(unknown), ["nonsense", "vfield"]);
+    }
 }
