@@ -266,6 +266,8 @@ pub struct Data {
     pub kitti_jobs: Vec<String>,
     /// The job of the Waymo(-like) set, if one renders it (the SN statistics read it).
     pub waymo_jobs: Vec<String>,
+    /// The job that renders or converts the CrashD(-like) set, if one does (the CrashD SN statistics read it).
+    pub crashd_jobs: Vec<String>,
 }
 
 fn data_jobs(p: &Profile, src: &Sources, jobs: &mut Vec<Job>) -> Data {
@@ -313,6 +315,7 @@ fn data_jobs(p: &Profile, src: &Sources, jobs: &mut Vec<Job>) -> Data {
     let (waymo, c) = sim("waymo", p.waymo_frames, seed("waymo"), &src.waymo);
     let kitti_jobs: Vec<String> = a.iter().cloned().collect();
     let waymo_jobs: Vec<String> = c.iter().cloned().collect();
+    let mut crashd_jobs: Vec<String> = b.iter().cloned().collect();
     names.extend([a, b, c].into_iter().flatten());
     let crashd = match &src.crashd {
         Some(g) if src.crashd_native => {
@@ -328,18 +331,37 @@ fn data_jobs(p: &Profile, src: &Sources, jobs: &mut Vec<Job>) -> Data {
                 cost: 20.0,
             });
             names.push("data-crashd".into());
+            crashd_jobs.push("data-crashd".into());
             out
         }
         Some(_) => crashd_root,
         None => crashd_root.join("kitti"),
     };
-    Data { kitti, crashd, waymo, jobs: names, kitti_jobs, waymo_jobs }
+    Data { kitti, crashd, waymo, jobs: names, kitti_jobs, waymo_jobs, crashd_jobs }
 }
 
 /// The simulator's renderer version of a dataset kind (`kitti`, `crashd`, `waymo`): what a data job's fingerprint
 /// and the report's sources name.
 pub fn renderer_version(kind: &str) -> u32 {
     vfield_sim::dataset::DatasetKind::from_name(kind).map_or(0, |k| k.render_version())
+}
+
+/// One training of a row: its run folder's suffix and the SN statistics job it resizes with (SN rows only).
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct SnTarget {
+    suffix: &'static str,
+    delta_job: &'static str,
+}
+
+/// The trainings of a row: one, or for an SN row one per target domain, as the paper adapts to Waymo and to CrashD
+/// with each one's mean box size (the run `ID` for Waymo and the KITTI columns, `ID-crashd` for CrashD).
+fn sn_targets(id: &str) -> Vec<SnTarget> {
+    let waymo = SnTarget { suffix: "", delta_job: "sn-delta" };
+    if id.contains("sn") {
+        vec![waymo, SnTarget { suffix: "-crashd", delta_job: "sn-delta-crashd" }]
+    } else {
+        vec![waymo]
+    }
 }
 
 /// The bank a seed's 3D-VField rows train with, and the no-learn one.
@@ -387,6 +409,7 @@ pub fn jobs(p: &Profile, src: &Sources, rows: &[Row], seeds: u64) -> Result<Vec<
     let data = data_jobs(p, src, &mut jobs);
     let with_sn = rows.iter().any(|r| r.id.contains("sn"));
     let sn_file = job_dir("sn-delta").join("sn.toml");
+    let sn_crashd_file = job_dir("sn-delta-crashd").join("sn.toml");
     if with_sn {
         jobs.push(Job {
             name: "sn-delta".into(),
@@ -394,6 +417,17 @@ pub fn jobs(p: &Profile, src: &Sources, rows: &[Row], seeds: u64) -> Result<Vec<
             steps: vec![Step::Vfield {
                 args: args(&["stats", "sizes", "--source", &s(&data.kitti), "--target", &s(&data.waymo)]),
                 capture: Some(sn_file.clone()),
+            }],
+            cost: 1.0,
+        });
+        // The paper adapts to each target with its own statistics ("the average box dimensions in the target
+        // datasets (i.e., Waymo and CrashD)"): the SN rows' CrashD columns come from a second training with these.
+        jobs.push(Job {
+            name: "sn-delta-crashd".into(),
+            deps: [data.kitti_jobs.clone(), data.crashd_jobs.clone()].concat(),
+            steps: vec![Step::Vfield {
+                args: args(&["stats", "sizes", "--source", &s(&data.kitti), "--target", &s(&data.crashd)]),
+                capture: Some(sn_crashd_file.clone()),
             }],
             cost: 1.0,
         });
@@ -485,11 +519,12 @@ pub fn jobs(p: &Profile, src: &Sources, rows: &[Row], seeds: u64) -> Result<Vec<
                 cost: if *variant == "no-learn" { 1.0 } else { train_cost * 0.15 },
             });
         }
-        // Training every row.
-        for id in &row_ids {
-            let name = format!("train-{id}-s{seed}");
+        // Training every row; an SN row twice, adapted to the Waymo(-like) sizes and to the CrashD(-like) ones.
+        for (id, target) in row_ids.iter().flat_map(|id| sn_targets(id).into_iter().map(move |t| (id, t))) {
+            let run_id = format!("{id}{}", target.suffix);
+            let name = format!("train-{run_id}-s{seed}");
             let mut cfg = base.clone();
-            cfg.name = format!("bench-{id}-s{seed}");
+            cfg.name = format!("bench-{run_id}-s{seed}");
             cfg.train.epochs = p.epochs;
             cfg.train.seed = seed;
             let mut aug = vfield_detect::config::standard_augment(p.sample_count);
@@ -525,7 +560,7 @@ pub fn jobs(p: &Profile, src: &Sources, rows: &[Row], seeds: u64) -> Result<Vec<
                 other => bail!("no recipe for row `{other}`"),
             }
             if sn_at.is_some() {
-                deps.push("sn-delta".into());
+                deps.push(target.delta_job.into());
             }
             cfg.augment = aug;
             let config_path = job_dir(&name).join("config.toml");
@@ -536,7 +571,7 @@ pub fn jobs(p: &Profile, src: &Sources, rows: &[Row], seeds: u64) -> Result<Vec<
                 "--data",
                 &s(&data.kitti),
                 "--out",
-                &s(&run_dir(id, seed)),
+                &s(&run_dir(&run_id, seed)),
                 "--resume",
                 "--quiet",
                 "--device",
@@ -552,7 +587,8 @@ pub fn jobs(p: &Profile, src: &Sources, rows: &[Row], seeds: u64) -> Result<Vec<
                     Step::DetectorConfig {
                         path: config_path,
                         config: Box::new(cfg),
-                        sn_from: sn_at.map(|_| sn_file.clone()),
+                        sn_from: sn_at
+                            .map(|_| if target.suffix.is_empty() { &sn_file } else { &sn_crashd_file }.clone()),
                         sn_at: sn_at.unwrap_or(0),
                     },
                     Step::Vfield { args: train, capture: None },
@@ -568,12 +604,16 @@ pub fn jobs(p: &Profile, src: &Sources, rows: &[Row], seeds: u64) -> Result<Vec<
             let name = format!("eval-{id}-s{seed}");
             let dir = job_dir(&name);
             let run = run_dir(id, seed);
+            // An SN row's CrashD columns come from its training adapted to the CrashD(-like) sizes.
+            let crashd_target = sn_targets(id).into_iter().find(|t| !t.suffix.is_empty());
+            let crashd_run =
+                crashd_target.as_ref().map_or(run.clone(), |t| run_dir(&format!("{id}{}", t.suffix), seed));
             let boot = p.bootstrap.to_string();
-            let predict = |data: &Path, split: &str, out: &str, transfer: bool| {
+            let predict = |run: &Path, data: &Path, split: &str, out: &str, transfer: bool| {
                 let mut a = args(&[
                     "predict",
                     "--run",
-                    &s(&run),
+                    &s(run),
                     "--data",
                     &s(data),
                     "--split",
@@ -612,23 +652,28 @@ pub fn jobs(p: &Profile, src: &Sources, rows: &[Row], seeds: u64) -> Result<Vec<
             let plots = s(&dir.join("pr"));
             jobs.push(Job {
                 name: name.clone(),
-                deps: [data.jobs.clone(), vec![format!("train-{id}-s{seed}")]].concat(),
+                deps: [
+                    data.jobs.clone(),
+                    vec![format!("train-{id}-s{seed}")],
+                    crashd_target.iter().map(|t| format!("train-{id}{}-s{seed}", t.suffix)).collect(),
+                ]
+                .concat(),
                 steps: vec![
-                    predict(&data.kitti, "val", "pred_kitti", false),
+                    predict(&run, &data.kitti, "val", "pred_kitti", false),
                     eval(
                         data.kitti.join("training/label_2"),
                         "pred_kitti",
                         &["--split", &s(&kitti_split), "--plots", &plots],
                         "kitti.json",
                     ),
-                    predict(&data.crashd, "", "pred_crashd", false),
+                    predict(&crashd_run, &data.crashd, "", "pred_crashd", false),
                     eval(
                         data.crashd.join("training/label_2"),
                         "pred_crashd",
                         &["--no-2d", "--crashd-splits", &s(&crashd_sets), "--groups-json", &groups_json],
                         "crashd.json",
                     ),
-                    predict(&data.waymo, "", "pred_waymo", true),
+                    predict(&run, &data.waymo, "", "pred_waymo", true),
                     eval(
                         data.waymo.join("training/label_0"),
                         "pred_waymo",
@@ -788,6 +833,8 @@ mod tests {
                 &["data-kitti", "data-crashd", "data-waymo"]
             } else if j.name == "sn-delta" {
                 &["data-kitti", "data-waymo"]
+            } else if j.name == "sn-delta-crashd" {
+                &["data-kitti", "data-crashd"]
             } else if j.name.starts_with("train-")
                 || j.name.starts_with("fields-")
                 || j.name.starts_with("bank-no")
@@ -819,6 +866,36 @@ mod tests {
         let sn = names(&["sn", "l2"], 1, &Sources::default());
         assert!(sn.contains(&"sn-delta".to_string()) && sn.contains(&"asr-l2-s0".to_string()));
         assert!(!sn.iter().any(|j| j.starts_with("bank")), "{sn:?}");
+        // An SN row trains twice, adapted to each target's sizes, and its CrashD columns come from the CrashD one.
+        assert!(sn.contains(&"sn-delta-crashd".to_string()) && sn.contains(&"train-sn-crashd-s0".to_string()));
+        let sn_jobs = jobs(&p, &Sources::default(), &[row("sn").unwrap()], 1).unwrap();
+        let eval = sn_jobs.iter().find(|j| j.name == "eval-sn-s0").unwrap();
+        assert!(
+            eval.deps.contains(&"train-sn-s0".to_string()) && eval.deps.contains(&"train-sn-crashd-s0".to_string())
+        );
+        let predicts: Vec<(String, String)> = eval
+            .steps
+            .iter()
+            .filter_map(|st| match st {
+                Step::Vfield { args, .. } if args[0] == "predict" => {
+                    let at = |k: &str| args[args.iter().position(|a| a == k).unwrap() + 1].clone();
+                    Some((at("--run"), at("--out")))
+                }
+                _ => None,
+            })
+            .collect();
+        let run_of = |out: &str| predicts.iter().find(|(_, o)| o.ends_with(out)).unwrap().0.clone();
+        assert_eq!(run_of("pred_kitti"), s(&run_dir("sn", 0)));
+        assert_eq!(run_of("pred_waymo"), s(&run_dir("sn", 0)));
+        assert_eq!(run_of("pred_crashd"), s(&run_dir("sn-crashd", 0)));
+        let sn_from = |name: &str| match &sn_jobs.iter().find(|j| j.name == name).unwrap().steps[0] {
+            Step::DetectorConfig { sn_from, .. } => sn_from.clone().unwrap(),
+            other => panic!("{other:?}"),
+        };
+        assert_eq!(sn_from("train-sn-s0"), job_dir("sn-delta").join("sn.toml"));
+        assert_eq!(sn_from("train-sn-crashd-s0"), job_dir("sn-delta-crashd").join("sn.toml"));
+        // Other rows train once and predict every set with that detector.
+        assert!(!names(&["vfield"], 1, &Sources::default()).iter().any(|j| j.contains("crashd-s")));
         // Real data replaces the rendered sets.
         let real = Sources {
             kitti: Some("/data/kitti".into()),
