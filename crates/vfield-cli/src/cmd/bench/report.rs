@@ -230,7 +230,9 @@ fn cell<'a>(recs: &'a [Record], row: &str, col: &(&str, &str, &str, &str, f64, &
 
 /// A cell's summary: (mean, spread) where the spread is the std over seeds (K >= 2) or half the bootstrap
 /// interval's width (one seed), and its text.
-fn summary(c: &[&Record]) -> Option<(f64, f64, String)> {
+/// A cell's mean, spread and text over its seeds (`c`, one record a seed): the seeds' std, or for one seed half
+/// its bootstrap interval's width.
+fn summary(c: &[&Record]) -> Option<Summary> {
     if c.is_empty() {
         return None;
     }
@@ -239,11 +241,21 @@ fn summary(c: &[&Record]) -> Option<(f64, f64, String)> {
     if c.len() == 1 {
         let r = c[0];
         return Some(match r.ci {
-            Some([lo, hi]) => (m, 0.5 * (hi - lo), format!("{m:.2} [{lo:.1}, {hi:.1}]")),
-            None => (m, 0.0, format!("{m:.2}")),
+            Some([lo, hi]) => {
+                Summary { mean: m, spread: 0.5 * (hi - lo), text: format!("{m:.2} [{lo:.1}, {hi:.1}]"), seeds: 1 }
+            }
+            None => Summary { mean: m, spread: 0.0, text: format!("{m:.2}"), seeds: 1 },
         });
     }
-    Some((m, sd, format!("{m:.2} ± {sd:.2}")))
+    Some(Summary { mean: m, spread: sd, text: format!("{m:.2} ± {sd:.2}"), seeds: c.len() })
+}
+
+/// What [`summary`] gives.
+struct Summary {
+    mean: f64,
+    spread: f64,
+    text: String,
+    seeds: usize,
 }
 
 fn label_of(id: &str) -> &'static str {
@@ -317,7 +329,7 @@ pub fn markdown(plan: &Plan, recs: &[Record], figures: &[(String, PathBuf)]) -> 
     let spread_note = if plan.seeds > 1 {
         format!(
             "mean ± std over {} seeds; **bold**: differs from the standard row by more than twice the larger of the \
-             two stds",
+             two stds; a cell over one seed shows its 95 % bootstrap interval over frames and is not compared",
             evaluated.len()
         )
     } else {
@@ -343,14 +355,17 @@ pub fn markdown(plan: &Plan, recs: &[Record], figures: &[(String, PathBuf)]) -> 
         for (c, base) in COLUMNS.iter().zip(&bases) {
             let here = summary(&cell(recs, r.id, c));
             let text = match (&here, base) {
-                (Some((m, sd, t)), Some((bm, bsd, _))) if plan.seeds > 1 && r.id != "standard" => {
-                    if (m - bm).abs() > 2.0 * sd.max(*bsd) && sd.max(*bsd) > 0.0 {
-                        format!("**{t}**")
+                // The rule compares seed-to-seed spreads: a cell over one seed (its spread is a bootstrap
+                // interval over frames, not over seeds) is shown but never called different.
+                (Some(h), Some(b)) if plan.seeds > 1 && r.id != "standard" && h.seeds > 1 && b.seeds > 1 => {
+                    let spread = h.spread.max(b.spread);
+                    if (h.mean - b.mean).abs() > 2.0 * spread && spread > 0.0 {
+                        format!("**{}**", h.text)
                     } else {
-                        t.clone()
+                        h.text.clone()
                     }
                 }
-                (Some((_, _, t)), _) => t.clone(),
+                (Some(h), _) => h.text.clone(),
                 (None, _) => "-".to_string(),
             };
             let _ = write!(md, " {text} |");
@@ -379,13 +394,13 @@ pub fn markdown(plan: &Plan, recs: &[Record], figures: &[(String, PathBuf)]) -> 
     md.push_str("| set | Car 3D AP R40 | vs KITTI mod. |\n|---|---:|---:|\n");
     let base = &bases[1];
     for (i, c) in COLUMNS.iter().enumerate().filter(|(i, _)| [1usize, 4, 5, 6, 7, 8].contains(i)) {
-        if let Some((m, _, t)) = &bases[i] {
+        if let Some(h) = &bases[i] {
             let gap = match (base, i) {
                 (_, 1) => "-".to_string(),
-                (Some((b, _, _)), _) => format!("{:+.2}", m - b),
+                (Some(b), _) => format!("{:+.2}", h.mean - b.mean),
                 (None, _) => "-".to_string(),
             };
-            let _ = writeln!(md, "| {} | {t} | {gap} |", if i == 1 { "KITTI mod." } else { c.0 });
+            let _ = writeln!(md, "| {} | {} | {gap} |", if i == 1 { "KITTI mod." } else { c.0 }, h.text);
         }
     }
     md.push('\n');
@@ -468,12 +483,12 @@ fn ood_figure(plan: &Plan, recs: &[Record], path: &Path) -> Result<()> {
             cols.iter()
                 .map(|c| {
                     let cl = cell(recs, r.id, c);
-                    summary(&cl).map(|(m, sd, _)| vfield_viz::Bar {
-                        value: m,
+                    summary(&cl).map(|h| vfield_viz::Bar {
+                        value: h.mean,
                         error: match (cl.len(), cl.first().and_then(|x| x.ci)) {
                             (1, Some([lo, hi])) => Some((lo, hi)),
                             (1, None) => None,
-                            _ => Some((m - sd, m + sd)),
+                            _ => Some((h.mean - h.spread, h.mean + h.spread)),
                         },
                     })
                 })
@@ -566,6 +581,18 @@ mod tests {
         let md = markdown(&plan, &two, &[]);
         assert!(md.contains("2 of the run's 3 seeds evaluated so far** (seeds {0, 1}"), "{md}");
         assert!(md.contains("mean ± std over 2 seeds") && md.contains("61.00 ± 1.41"), "{md}");
+        // A row with one seed among rows with three is shown with its interval and never bolded: the rule is
+        // about the seeds' spread.
+        let mut plan2 = plan.clone();
+        plan2.row_ids.push("vfield".into());
+        plan2.rows.push(row("vfield").unwrap());
+        let one = Record { row: "vfield".into(), ci: Some([30.0, 34.0]), ..moderate(0, 32.0) };
+        let mixed = [moderate(0, 60.0), moderate(1, 62.0), moderate(2, 61.0), one];
+        let md = markdown(&plan2, &mixed, &[]);
+        assert!(md.contains("| 32.00 [30.0, 34.0] |") && !md.contains("**32.00"), "{md}");
+        let other = |seed: u64, ap: f64| Record { row: "vfield".into(), ..moderate(seed, ap) };
+        let called = [moderate(0, 60.0), moderate(1, 62.0), moderate(2, 61.0), other(0, 32.0), other(1, 33.0)];
+        assert!(markdown(&plan2, &called, &[]).contains("**32.50 ± 0.71**"));
         let three = [moderate(0, 60.0), moderate(1, 62.0), moderate(2, 61.0)];
         let md = markdown(&plan, &three, &[]);
         assert!(md.contains("3 seed(s);") && !md.contains("so far") && md.contains("mean ± std over 3 seeds"), "{md}");
