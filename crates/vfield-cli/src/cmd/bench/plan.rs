@@ -411,26 +411,23 @@ pub fn jobs(p: &Profile, src: &Sources, rows: &[Row], seeds: u64) -> Result<Vec<
     let sn_file = job_dir("sn-delta").join("sn.toml");
     let sn_crashd_file = job_dir("sn-delta-crashd").join("sn.toml");
     if with_sn {
-        jobs.push(Job {
-            name: "sn-delta".into(),
-            deps: [data.kitti_jobs.clone(), data.waymo_jobs.clone()].concat(),
-            steps: vec![Step::Vfield {
-                args: args(&["stats", "sizes", "--source", &s(&data.kitti), "--target", &s(&data.waymo)]),
-                capture: Some(sn_file.clone()),
-            }],
-            cost: 1.0,
-        });
         // The paper adapts to each target with its own statistics ("the average box dimensions in the target
         // datasets (i.e., Waymo and CrashD)"): the SN rows' CrashD columns come from a second training with these.
-        jobs.push(Job {
-            name: "sn-delta-crashd".into(),
-            deps: [data.kitti_jobs.clone(), data.crashd_jobs.clone()].concat(),
-            steps: vec![Step::Vfield {
-                args: args(&["stats", "sizes", "--source", &s(&data.kitti), "--target", &s(&data.crashd)]),
-                capture: Some(sn_crashd_file.clone()),
-            }],
-            cost: 1.0,
-        });
+        let targets = [
+            ("sn-delta", &data.waymo, &data.waymo_jobs, &sn_file),
+            ("sn-delta-crashd", &data.crashd, &data.crashd_jobs, &sn_crashd_file),
+        ];
+        for (name, target, target_jobs, file) in targets {
+            jobs.push(Job {
+                name: name.into(),
+                deps: [data.kitti_jobs.clone(), target_jobs.clone()].concat(),
+                steps: vec![Step::Vfield {
+                    args: args(&["stats", "sizes", "--source", &s(&data.kitti), "--target", &s(target)]),
+                    capture: Some(file.clone()),
+                }],
+                cost: 1.0,
+            });
+        }
     }
     let base = Config::builtin(&p.network).with_context(|| format!("the built-in `{}` profile", p.network))?;
     let train_cost = (p.kitti_frames * p.epochs) as f64 * 0.05;
