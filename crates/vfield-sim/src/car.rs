@@ -63,7 +63,15 @@ impl CarModel {
     pub const CRASHD_RARE_MIX: [(CarModel, usize); 5] =
         [(Self::BoxyOld, 17), (Self::Muscle, 17), (Self::CityCar, 2), (Self::WedgeSports, 2), (Self::Microvan, 2)];
     /// The sum of [`Self::CRASHD_RARE_MIX`]'s weights.
-    pub const CRASHD_RARE_TOTAL: usize = 40;
+    pub const CRASHD_RARE_TOTAL: usize = {
+        let mut total = 0;
+        let mut i = 0;
+        while i < Self::CRASHD_RARE_MIX.len() {
+            total += Self::CRASHD_RARE_MIX[i].1;
+            i += 1;
+        }
+        total
+    };
 
     /// The rare style of a CrashD-like draw `draw` in `0..CRASHD_RARE_TOTAL` ([`Self::CRASHD_RARE_MIX`]); a larger
     /// draw gives the last style.

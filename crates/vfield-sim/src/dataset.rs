@@ -483,14 +483,26 @@ pub fn crash_category(index: usize) -> CrashCategory {
     all[index % all.len()]
 }
 
+/// The seed of CrashD scene `index` of a set rendered with `seed`.
+fn crash_scene_seed(seed: u64, index: usize) -> u64 {
+    noise::mix(seed, index as u64)
+}
+
+/// The lot of CrashD scene `index` (its cars, their places and damage; no sweep): what
+/// [`render_crash_pair`] renders.
+#[must_use]
+pub fn crash_lot(seed: u64, index: usize) -> scene::CrashPair {
+    scene::crash_pair(crash_scene_seed(seed, index), crash_category(index))
+}
+
 /// Renders CrashD scene `index`: `(damaged, clean twin)`, same cars, places and sensor randomness.
 ///
 /// # Errors
 /// [`SimError::Calibration`] only.
 pub fn render_crash_pair(seed: u64, index: usize) -> Result<(SimFrame, SimFrame), SimError> {
-    let frame_seed = noise::mix(seed, index as u64);
+    let frame_seed = crash_scene_seed(seed, index);
     let sensor = dataset_sensor(seed);
-    let pair = scene::crash_pair(frame_seed, crash_category(index));
+    let pair = crash_lot(seed, index);
     let scan_seed = noise::mix(frame_seed, noise::salt("scan"));
     let rig = rig()?;
     Ok((render_scene(pair.damaged, &sensor, scan_seed, &rig), render_scene(pair.clean, &sensor, scan_seed, &rig)))

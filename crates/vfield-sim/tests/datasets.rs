@@ -11,8 +11,7 @@ use vfield_sim::dataset::{
     self, DatasetKind, Profile, SimOptions, SimSource, crash_category, crashd_calib, kitti_objects, render_crash_pair,
     render_kitti_frame,
 };
-use vfield_sim::noise;
-use vfield_sim::scene::{self, StreetConfig};
+use vfield_sim::scene::StreetConfig;
 
 #[test]
 fn kitti_smoke_dataset_reads_back_exactly() {
@@ -146,29 +145,34 @@ fn same_seed_same_bytes_whatever_the_thread_count() {
 /// A summary of a dataset's files that any change of the renderer moves and the last bits of the platform's maths
 /// do not: every file's name and size, and the label files' contents (two decimals). FNV-1a.
 fn summary(root: &std::path::Path) -> u64 {
-    let mut h = 0xcbf2_9ce4_8422_2325u64;
-    let mut eat = |bytes: &[u8]| {
-        for b in bytes {
-            h ^= u64::from(*b);
-            h = h.wrapping_mul(0x0100_0000_01b3);
-        }
-    };
+    let mut h = FNV_OFFSET;
     for (name, bytes) in files(root) {
-        eat(name.as_bytes());
-        eat(&(bytes.len() as u64).to_le_bytes());
+        fnv1a(&mut h, name.as_bytes());
+        fnv1a(&mut h, &(bytes.len() as u64).to_le_bytes());
         if name.contains("label_") && name.ends_with(".txt") {
-            eat(&bytes);
+            fnv1a(&mut h, &bytes);
         }
     }
     h
 }
 
+/// FNV-1a's starting value.
+const FNV_OFFSET: u64 = 0xcbf2_9ce4_8422_2325;
+
+/// Feeds `bytes` into the FNV-1a hash `h`.
+fn fnv1a(h: &mut u64, bytes: &[u8]) {
+    for b in bytes {
+        *h ^= u64::from(*b);
+        *h = h.wrapping_mul(0x0100_0000_01b3);
+    }
+}
+
 /// FNV-1a over the style and the box of every car in a lot of each of the 12 CrashD classes
-/// (`scene::crash_pair` with the dataset's frame seeds of `seed`), without rendering a sweep.
+/// (`dataset::crash_lot` of `seed`), without rendering a sweep.
 fn crashd_lots_summary(seed: u64) -> u64 {
-    let mut h: u64 = 0xcbf2_9ce4_8422_2325;
+    let mut h = FNV_OFFSET;
     for index in 0..12 {
-        let pair = scene::crash_pair(noise::mix(seed, index as u64), crash_category(index));
+        let pair = dataset::crash_lot(seed, index);
         for object in &pair.clean.objects {
             let car = object.car.as_ref().expect("a lot holds cars");
             let b = &object.box3;
@@ -183,10 +187,7 @@ fn crashd_lots_summary(seed: u64) -> u64 {
                 b.size[2],
                 b.yaw
             );
-            for byte in text.bytes() {
-                h ^= u64::from(byte);
-                h = h.wrapping_mul(0x0100_0000_01b3);
-            }
+            fnv1a(&mut h, text.as_bytes());
         }
     }
     h
