@@ -8,6 +8,8 @@ use anyhow::{Context, Result, bail};
 use serde::{Deserialize, Serialize};
 use vfield_detect::config::{AugmentStep, Config};
 
+use super::data::data_jobs;
+
 /// The sizes of one benchmark run.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Profile {
@@ -244,106 +246,12 @@ pub fn job_dir(name: &str) -> PathBuf {
     Path::new("jobs").join(name)
 }
 
-fn s(p: &Path) -> String {
+pub(super) fn s(p: &Path) -> String {
     p.to_string_lossy().into_owned()
 }
 
-fn args(a: &[&str]) -> Vec<String> {
+pub(super) fn args(a: &[&str]) -> Vec<String> {
     a.iter().map(|x| (*x).to_string()).collect()
-}
-
-/// The paths of the three datasets (relative to the run folder, or the user's absolute paths), the CrashD one
-/// being its KITTI layout, and the jobs that render those the user did not give.
-#[derive(Debug, Clone, PartialEq)]
-pub struct Data {
-    pub kitti: PathBuf,
-    pub crashd: PathBuf,
-    pub waymo: PathBuf,
-    /// Job names the datasets need (for dependencies): what an evaluation waits for.
-    pub jobs: Vec<String>,
-    /// The job of the KITTI(-like) set alone, if one renders it: all that training, fields, banks and attacks
-    /// read, so that another test set retrains nothing.
-    pub kitti_jobs: Vec<String>,
-    /// The job of the Waymo(-like) set, if one renders it (the SN statistics read it).
-    pub waymo_jobs: Vec<String>,
-    /// The job that renders or converts the CrashD(-like) set, if one does (the CrashD SN statistics read it).
-    pub crashd_jobs: Vec<String>,
-}
-
-fn data_jobs(p: &Profile, src: &Sources, jobs: &mut Vec<Job>) -> Data {
-    let mut names = Vec::new();
-    let mut sim = |kind: &str, frames: usize, seed: u64, given: &Option<PathBuf>| -> (PathBuf, Option<String>) {
-        if let Some(g) = given {
-            return (g.clone(), None);
-        }
-        let name = format!("data-{kind}");
-        let out = job_dir(&name).join("ds");
-        // The renderer's version is part of what the job runs: a simulator that renders other bytes renders
-        // the set again (and every job that reads it runs again).
-        let version = renderer_version(kind);
-        jobs.push(Job {
-            name: name.clone(),
-            deps: Vec::new(),
-            steps: vec![
-                Step::Text {
-                    path: job_dir(&name).join("renderer.txt"),
-                    text: format!("vfield sim {kind}: renderer version {version}\n"),
-                },
-                Step::Vfield {
-                    args: args(&[
-                        "sim",
-                        kind,
-                        "--frames",
-                        &frames.to_string(),
-                        "--seed",
-                        &seed.to_string(),
-                        "--out",
-                        &s(&out),
-                        "--quiet",
-                    ]),
-                    capture: None,
-                },
-            ],
-            cost: frames as f64 * 0.02,
-        });
-        (out, Some(name))
-    };
-    let seed = |k: &str| SIM_SEEDS.iter().find(|(n, _)| *n == k).map_or(0, |(_, s)| *s);
-    let (kitti, a) = sim("kitti", p.kitti_frames, seed("kitti"), &src.kitti);
-    // A given CrashD set is not rendered; a native one is converted by a job (after the rendered sets).
-    let (crashd_root, b) = sim("crashd", p.crashd_scenes, seed("crashd"), &src.crashd);
-    let (waymo, c) = sim("waymo", p.waymo_frames, seed("waymo"), &src.waymo);
-    let kitti_jobs: Vec<String> = a.iter().cloned().collect();
-    let waymo_jobs: Vec<String> = c.iter().cloned().collect();
-    let mut crashd_jobs: Vec<String> = b.iter().cloned().collect();
-    names.extend([a, b, c].into_iter().flatten());
-    let crashd = match &src.crashd {
-        Some(g) if src.crashd_native => {
-            let out = job_dir("data-crashd").join("ds");
-            jobs.push(Job {
-                name: "data-crashd".into(),
-                deps: Vec::new(),
-                steps: vec![
-                    // A killed conversion starts again: `vfield convert` refuses a folder that holds files.
-                    Step::Clear { path: out.clone() },
-                    Step::Vfield { args: args(&["convert", "crashd", &s(g), "--out", &s(&out)]), capture: None },
-                ],
-                cost: 20.0,
-            });
-            names.push("data-crashd".into());
-            crashd_jobs.push("data-crashd".into());
-            out
-        }
-        Some(_) => crashd_root,
-        None => crashd_root.join("kitti"),
-    };
-    Data { kitti, crashd, waymo, jobs: names, kitti_jobs, waymo_jobs, crashd_jobs }
-}
-
-/// The simulator's renderer version of a dataset kind (`kitti`, `crashd`, `waymo`): what a data job's fingerprint
-/// and the report's sources name.
-pub fn renderer_version(kind: &str) -> u32 {
-    vfield_sim::dataset::DatasetKind::from_name(kind).map_or(0, |k| k.render_version())
 }
 
 /// One training of a row: its run folder's suffix and the SN statistics job it resizes with (SN rows only).
@@ -353,15 +261,30 @@ struct SnTarget {
     delta_job: &'static str,
 }
 
+impl SnTarget {
+    /// The run id of row `id`'s training for this target.
+    fn run_id(self, id: &str) -> String {
+        format!("{id}{}", self.suffix)
+    }
+
+    /// The `vfield stats sizes` output the training resizes with.
+    fn delta_file(self) -> PathBuf {
+        job_dir(self.delta_job).join("sn.toml")
+    }
+}
+
+const SN_WAYMO: SnTarget = SnTarget { suffix: "", delta_job: "sn-delta" };
+const SN_CRASHD: SnTarget = SnTarget { suffix: "-crashd", delta_job: "sn-delta-crashd" };
+
+/// Whether row `id` resizes its cars by SN (and so trains once per target).
+fn is_sn(id: &str) -> bool {
+    id.contains("sn")
+}
+
 /// The trainings of a row: one, or for an SN row one per target domain, as the paper adapts to Waymo and to CrashD
 /// with each one's mean box size (the run `ID` for Waymo and the KITTI columns, `ID-crashd` for CrashD).
 fn sn_targets(id: &str) -> Vec<SnTarget> {
-    let waymo = SnTarget { suffix: "", delta_job: "sn-delta" };
-    if id.contains("sn") {
-        vec![waymo, SnTarget { suffix: "-crashd", delta_job: "sn-delta-crashd" }]
-    } else {
-        vec![waymo]
-    }
+    if is_sn(id) { vec![SN_WAYMO, SN_CRASHD] } else { vec![SN_WAYMO] }
 }
 
 /// The bank a seed's 3D-VField rows train with, and the no-learn one.
@@ -407,23 +330,17 @@ pub fn run_dir(row: &str, seed: u64) -> PathBuf {
 pub fn jobs(p: &Profile, src: &Sources, rows: &[Row], seeds: u64) -> Result<Vec<Job>> {
     let mut jobs = Vec::new();
     let data = data_jobs(p, src, &mut jobs);
-    let with_sn = rows.iter().any(|r| r.id.contains("sn"));
-    let sn_file = job_dir("sn-delta").join("sn.toml");
-    let sn_crashd_file = job_dir("sn-delta-crashd").join("sn.toml");
-    if with_sn {
+    if rows.iter().any(|r| is_sn(r.id)) {
         // The paper adapts to each target with its own statistics ("the average box dimensions in the target
         // datasets (i.e., Waymo and CrashD)"): the SN rows' CrashD columns come from a second training with these.
-        let targets = [
-            ("sn-delta", &data.waymo, &data.waymo_jobs, &sn_file),
-            ("sn-delta-crashd", &data.crashd, &data.crashd_jobs, &sn_crashd_file),
-        ];
-        for (name, target, target_jobs, file) in targets {
+        let targets = [(SN_WAYMO, &data.waymo, &data.waymo_jobs), (SN_CRASHD, &data.crashd, &data.crashd_jobs)];
+        for (sn, target, target_jobs) in targets {
             jobs.push(Job {
-                name: name.into(),
+                name: sn.delta_job.into(),
                 deps: [data.kitti_jobs.clone(), target_jobs.clone()].concat(),
                 steps: vec![Step::Vfield {
                     args: args(&["stats", "sizes", "--source", &s(&data.kitti), "--target", &s(target)]),
-                    capture: Some(file.clone()),
+                    capture: Some(sn.delta_file()),
                 }],
                 cost: 1.0,
             });
@@ -518,7 +435,7 @@ pub fn jobs(p: &Profile, src: &Sources, rows: &[Row], seeds: u64) -> Result<Vec<
         }
         // Training every row; an SN row twice, adapted to the Waymo(-like) sizes and to the CrashD(-like) ones.
         for (id, target) in row_ids.iter().flat_map(|id| sn_targets(id).into_iter().map(move |t| (id, t))) {
-            let run_id = format!("{id}{}", target.suffix);
+            let run_id = target.run_id(id);
             let name = format!("train-{run_id}-s{seed}");
             let mut cfg = base.clone();
             cfg.name = format!("bench-{run_id}-s{seed}");
@@ -584,8 +501,7 @@ pub fn jobs(p: &Profile, src: &Sources, rows: &[Row], seeds: u64) -> Result<Vec<
                     Step::DetectorConfig {
                         path: config_path,
                         config: Box::new(cfg),
-                        sn_from: sn_at
-                            .map(|_| if target.suffix.is_empty() { &sn_file } else { &sn_crashd_file }.clone()),
+                        sn_from: sn_at.map(|_| target.delta_file()),
                         sn_at: sn_at.unwrap_or(0),
                     },
                     Step::Vfield { args: train, capture: None },
@@ -602,9 +518,8 @@ pub fn jobs(p: &Profile, src: &Sources, rows: &[Row], seeds: u64) -> Result<Vec<
             let dir = job_dir(&name);
             let run = run_dir(id, seed);
             // An SN row's CrashD columns come from its training adapted to the CrashD(-like) sizes.
-            let crashd_target = sn_targets(id).into_iter().find(|t| !t.suffix.is_empty());
-            let crashd_run =
-                crashd_target.as_ref().map_or(run.clone(), |t| run_dir(&format!("{id}{}", t.suffix), seed));
+            let crashd_target = is_sn(id).then_some(SN_CRASHD);
+            let crashd_run = crashd_target.map_or(run.clone(), |t| run_dir(&t.run_id(id), seed));
             let boot = p.bootstrap.to_string();
             let predict = |run: &Path, data: &Path, split: &str, out: &str, transfer: bool| {
                 let mut a = args(&[
@@ -652,7 +567,7 @@ pub fn jobs(p: &Profile, src: &Sources, rows: &[Row], seeds: u64) -> Result<Vec<
                 deps: [
                     data.jobs.clone(),
                     vec![format!("train-{id}-s{seed}")],
-                    crashd_target.iter().map(|t| format!("train-{id}{}-s{seed}", t.suffix)).collect(),
+                    crashd_target.iter().map(|t| format!("train-{}-s{seed}", t.run_id(id))).collect(),
                 ]
                 .concat(),
                 steps: vec![

@@ -230,8 +230,8 @@ fn cell<'a>(recs: &'a [Record], row: &str, col: &(&str, &str, &str, &str, f64, &
 
 /// A cell's summary: (mean, spread) where the spread is the std over seeds (K >= 2) or half the bootstrap
 /// interval's width (one seed), and its text.
-/// A cell's mean, spread and text over its seeds (`c`, one record a seed): the seeds' std, or for one seed half
-/// its bootstrap interval's width.
+/// A cell's mean, spread, interval and text over its seeds (`c`, one record a seed): the seeds' std and mean ± std,
+/// or for one seed half its bootstrap interval's width and that interval.
 fn summary(c: &[&Record]) -> Option<Summary> {
     if c.is_empty() {
         return None;
@@ -241,19 +241,31 @@ fn summary(c: &[&Record]) -> Option<Summary> {
     if c.len() == 1 {
         let r = c[0];
         return Some(match r.ci {
-            Some([lo, hi]) => {
-                Summary { mean: m, spread: 0.5 * (hi - lo), text: format!("{m:.2} [{lo:.1}, {hi:.1}]"), seeds: 1 }
-            }
-            None => Summary { mean: m, spread: 0.0, text: format!("{m:.2}"), seeds: 1 },
+            Some([lo, hi]) => Summary {
+                mean: m,
+                spread: 0.5 * (hi - lo),
+                interval: Some((lo, hi)),
+                text: format!("{m:.2} [{lo:.1}, {hi:.1}]"),
+                seeds: 1,
+            },
+            None => Summary { mean: m, spread: 0.0, interval: None, text: format!("{m:.2}"), seeds: 1 },
         });
     }
-    Some(Summary { mean: m, spread: sd, text: format!("{m:.2} ± {sd:.2}"), seeds: c.len() })
+    Some(Summary {
+        mean: m,
+        spread: sd,
+        interval: Some((m - sd, m + sd)),
+        text: format!("{m:.2} ± {sd:.2}"),
+        seeds: c.len(),
+    })
 }
 
 /// What [`summary`] gives.
 struct Summary {
     mean: f64,
     spread: f64,
+    /// The error bar a figure draws.
+    interval: Option<(f64, f64)>,
     text: String,
     seeds: usize,
 }
@@ -320,7 +332,7 @@ pub fn markdown(plan: &Plan, recs: &[Record], figures: &[(String, PathBuf)]) -> 
         ),
     ];
     for (given, column, like, kind, frames, rule) in sets {
-        let version = super::plan::renderer_version(kind);
+        let version = super::data::renderer_version(kind);
         let sim =
             format!("{like}, `vfield sim {kind} --frames {frames} --seed {}`, renderer version {version}", seed(kind));
         let _ = writeln!(md, "- {column}: {} ({rule})", source(given, sim));
@@ -481,17 +493,7 @@ fn ood_figure(plan: &Plan, recs: &[Record], path: &Path) -> Result<()> {
         .iter()
         .map(|r| {
             cols.iter()
-                .map(|c| {
-                    let cl = cell(recs, r.id, c);
-                    summary(&cl).map(|h| vfield_viz::Bar {
-                        value: h.mean,
-                        error: match (cl.len(), cl.first().and_then(|x| x.ci)) {
-                            (1, Some([lo, hi])) => Some((lo, hi)),
-                            (1, None) => None,
-                            _ => Some((h.mean - h.spread, h.mean + h.spread)),
-                        },
-                    })
-                })
+                .map(|c| summary(&cell(recs, r.id, c)).map(|h| vfield_viz::Bar { value: h.mean, error: h.interval }))
                 .collect()
         })
         .collect();
