@@ -1,10 +1,10 @@
-"""Summarise scripts/bench_box_errors.sh's `vfield eval --box-errors` outputs: per set and row, the APs, the
+"""Summarise scripts/bench_box_errors.sh's `vfield eval --box-errors-json` outputs: per set and row, the APs, the
 oracle 3D AP with the matched boxes' vertical extent from the ground truth, the median absolute box errors and the
 signed mean along the view ray (positive: the box lies farther from the sensor than the ground truth),
 each the mean over the seeds with the seeds' own values. Standard library only.
 Usage: python3 scripts/bench_box_errors.py OUT "ROW ..." "SEED ..."
 """
-import re
+import json
 import statistics
 import sys
 
@@ -12,21 +12,19 @@ PARAMS = ["across the ray", "along the ray", "bottom", "top", "length", "width",
 
 
 def parse(path):
-    text = open(path, encoding="utf-8").read()
+    with open(path, encoding="utf-8") as f:
+        car = next(c for c in json.load(f)["classes"] if c["errors"]["class"] == "Car")
+    stats = {s["name"]: s for s in car["errors"]["stats"]}
     out = {}
     for p in PARAMS:
-        m = re.search(r"\| " + re.escape(p) + r" \| ([+-][\d.]+) \| ([\d.]+) \| ([\d.]+) \|", text)
-        if m is None:
-            raise SystemExit(f"{path}: no box-error line for {p!r}")
-        out[p] = float(m.group(2))
-        out[p + " (signed mean)"] = float(m.group(1))
-    for key, label in [("ap", "as predicted"), ("ap_vertical", "vertical (bottom, height)")]:
-        m = re.search(r"\| " + re.escape(label) + r" \| ([\d.]+) \| ([\d.]+) \|", text)
-        if m is None:
-            raise SystemExit(f"{path}: no oracle line {label!r}")
-        out[key] = (float(m.group(1)), float(m.group(2)))
-    m = re.search(r"\((\d+) of (\d+) ground-truth boxes matched", text)
-    out["matched"] = int(m.group(1)) if m else 0
+        if stats[p]["median_abs"] is None:
+            raise SystemExit(f"{path}: no matched pair, no box error for {p!r}")
+        out[p] = stats[p]["median_abs"]
+        out[p + " (signed mean)"] = stats[p]["mean"]
+    oracles = {o["oracles"]: (o["bev_r40"], o["box3d_r40"]) for o in car["oracles"]}
+    out["ap"] = oracles["as predicted"]
+    out["ap_vertical"] = oracles["vertical (bottom, height)"]
+    out["matched"] = car["errors"]["matched"]
     return out
 
 
@@ -47,7 +45,7 @@ def main():
         print("|---|---|---|---|---|---|---|---|---|---|")
         for row in rows:
             try:
-                ds = [parse(f"{out}/{row}-s{s}-{group}.txt") for s in seeds]
+                ds = [parse(f"{out}/{row}-s{s}-{group}.json") for s in seeds]
             except FileNotFoundError:
                 continue
             cols = [cell([d["ap"][0] for d in ds]), cell([d["ap"][1] for d in ds]),

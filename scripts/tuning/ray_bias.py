@@ -10,39 +10,6 @@ import numpy as np
 import vfield
 
 
-def calib(path):
-    rows = {}
-    for line in open(path, encoding="utf-8"):
-        if ":" in line:
-            k, v = line.split(":", 1)
-            rows[k] = np.array([float(x) for x in v.split()])
-    r0 = np.eye(4)
-    r0[:3, :3] = rows["R0_rect"].reshape(3, 3)
-    tr = np.eye(4)
-    tr[:3, :4] = rows["Tr_velo_to_cam"].reshape(3, 4)
-    return np.linalg.inv(r0 @ tr)  # rectified camera -> LiDAR
-
-
-def boxes(label, velo_from_rect):
-    out = []
-    for line in open(label, encoding="utf-8"):
-        f = line.split()
-        if f[0] != "Car":
-            continue
-        h, w, l, x, y, z, ry = map(float, f[8:15])
-        bottom = velo_from_rect @ np.array([x, y, z, 1.0])
-        out.append([bottom[0], bottom[1], bottom[2] + h / 2, l, w, h, -(ry + np.pi / 2)])
-    return np.array(out).reshape(-1, 7)
-
-
-def in_box(pts, b):
-    c, s = np.cos(b[6]), np.sin(b[6])
-    d = pts[:, :3] - b[:3]
-    lx = c * d[:, 0] + s * d[:, 1]
-    ly = -s * d[:, 0] + c * d[:, 1]
-    return (np.abs(lx) <= b[3] / 2) & (np.abs(ly) <= b[4] / 2) & (np.abs(d[:, 2]) <= b[5] / 2)
-
-
 def main():
     data, split, frames, banks = sys.argv[1], sys.argv[2], int(sys.argv[3]), sys.argv[4:]
     ids = [l.strip() for l in open(f"{data}/ImageSets/{split}.txt", encoding="utf-8") if l.strip()][:frames]
@@ -51,13 +18,12 @@ def main():
     cars = 0
     for fid in ids:
         pts = np.fromfile(f"{data}/training/velodyne/{fid}.bin", np.float32).reshape(-1, 4)
-        bx = boxes(f"{data}/training/label_2/{fid}.txt", calib(f"{data}/training/calib/{fid}.txt"))
-        for b in bx:
-            m = in_box(pts, b)
-            if m.sum() < 20:
+        bx = vfield.kitti_boxes(f"{data}/training/label_2/{fid}.txt", f"{data}/training/calib/{fid}.txt")
+        for b, idx in zip(bx, vfield.points_in_boxes(pts, bx)):
+            if len(idx) < 20:
                 continue
             cars += 1
-            obj = pts[m]
+            obj = pts[idx]
             r0 = np.linalg.norm(obj[:, :3], axis=1)
             u = obj[:, :3] / r0[:, None]
             for name, bank in zip(banks, loaded):

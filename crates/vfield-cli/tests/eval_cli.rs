@@ -175,7 +175,8 @@ fn box_errors_report_matched_pairs_and_oracle_rows() {
         .arg(&gt)
         .arg("--pred")
         .arg(&pred)
-        .args(["--classes", "Car", "--box-errors"])
+        .args(["--classes", "Car", "--box-errors", "--box-errors-json"])
+        .arg(tmp.path().join("errors.json"))
         .output()
         .unwrap();
     let stdout = String::from_utf8_lossy(&out.stdout);
@@ -192,6 +193,24 @@ fn box_errors_report_matched_pairs_and_oracle_rows() {
     for row in ["| as predicted |", "| vertical (bottom, height) |", "| length (near face kept) |"] {
         assert!(stdout.contains(row), "{row} missing: {stdout}");
     }
+    // The JSON holds the same numbers, unrounded.
+    let json: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(tmp.path().join("errors.json")).unwrap()).unwrap();
+    assert_eq!((json["match"]["max_center_m"].as_f64(), json["match"]["min_score"].as_f64()), (Some(1.0), Some(0.3)));
+    let car = &json["classes"][0];
+    assert_eq!((car["errors"]["class"].as_str(), car["errors"]["matched"].as_u64()), (Some("Car"), Some(3)));
+    assert_eq!(car["errors"]["gt"].as_u64(), Some(4));
+    let stat = |name: &str| car["errors"]["stats"].as_array().unwrap().iter().find(|s| s["name"] == name).cloned();
+    let along_json = stat("along the ray").unwrap()["median_abs"].as_f64().unwrap();
+    assert!((along_json - median).abs() < 5e-4, "{along_json} vs the table's {median}");
+    assert_eq!(stat("length").unwrap()["median_abs"].as_f64(), Some(0.0));
+    let oracles: Vec<&str> =
+        car["oracles"].as_array().unwrap().iter().map(|o| o["oracles"].as_str().unwrap()).collect();
+    assert_eq!(oracles.first(), Some(&"as predicted"));
+    assert!(oracles.contains(&"vertical (bottom, height)"), "{oracles:?}");
+    let predicted = stdout.lines().find(|l| l.starts_with("| as predicted |")).unwrap();
+    let ap3d: f64 = predicted.split('|').nth(3).unwrap().trim().parse().unwrap();
+    assert!((car["oracles"][0]["box3d_r40"].as_f64().unwrap() - ap3d).abs() < 0.006, "{predicted}");
 }
 
 #[test]

@@ -1,7 +1,8 @@
 //! # vfield-py
 //!
 //! The extension module `vfield._vfield` of the `vfield` Python package: [`vfield_bank::FieldBank`] on numpy
-//! arrays. The Python side (`python/vfield/`) re-exports it and adds the OpenPCDet and mmdetection3d plug-ins.
+//! arrays, and the two helpers a data loader needs around it: a KITTI label's LiDAR boxes ([`kitti_boxes`], by
+//! crashd-io's reader) and the points inside boxes ([`points_in_boxes`], vfield-geom's test). The Python side (`python/vfield/`) re-exports it and adds the OpenPCDet and mmdetection3d plug-ins.
 //!
 //! Every call copies its inputs out of the numpy arrays while it holds the GIL, releases the GIL for the work
 //! (`Python::detach`), and builds the output arrays when it holds it again, so DataLoader threads run side by
@@ -95,6 +96,28 @@ impl BoxFormat {
             Self::Mmdet3d => r[2] + 0.5 * r[5],
         };
         Box3::new([r[0], r[1], z], [r[3], r[4], r[5]], r[6])
+    }
+}
+
+impl BoxFormat {
+    /// The row of one box (the inverse of [`Self::to_box`]).
+    fn row_of(self, b: &Box3) -> [f64; 7] {
+        let z = match self {
+            Self::OpenPcdet => b.center.z,
+            Self::Mmdet3d => b.center.z - 0.5 * b.size.z,
+        };
+        [b.center.x, b.center.y, z, b.size.x, b.size.y, b.size.z, b.yaw]
+    }
+}
+
+fn io_err(e: &crashd_io::IoError) -> PyErr {
+    match e {
+        crashd_io::IoError::Missing { .. } => PyFileNotFoundError::new_err(chain(e)),
+        crashd_io::IoError::Os { source, .. } if source.kind() == std::io::ErrorKind::NotFound => {
+            PyFileNotFoundError::new_err(chain(e))
+        }
+        crashd_io::IoError::Os { .. } => PyOSError::new_err(chain(e)),
+        _ => VfieldError::new_err(chain(e)),
     }
 }
 
@@ -472,10 +495,62 @@ fn meta_for(groups: usize, variants: usize, eps: f64, t: f64, class_name: &str) 
     Ok(BankMeta::new(params, Bins::relative_rotation(groups), variants, class_name))
 }
 
+/// The LiDAR-frame boxes `[M, 7]` (float64) of a KITTI label file's objects of `classes` (exact class names,
+/// in file order), with the frame's calibration file: the convention of every KITTI tool (the bottom centre
+/// transformed, raised by h / 2, `heading = -(rotation_y + pi / 2)`), as crashd-io reads labels everywhere else.
+#[pyfunction]
+#[pyo3(signature = (label, calib, classes = vec!["Car".to_string()], *, box_format = "openpcdet"))]
+fn kitti_boxes<'py>(
+    py: Python<'py>,
+    label: PathBuf,
+    calib: PathBuf,
+    classes: Vec<String>,
+    box_format: &str,
+) -> PyResult<Bound<'py, PyArray2<f64>>> {
+    let format = BoxFormat::parse(box_format)?;
+    let rows = py.detach(|| -> Result<Vec<[f64; 7]>, crashd_io::IoError> {
+        let rig = crashd_io::read_calib_file(&calib)?.rig();
+        let objects = crashd_io::read_label_file(&label)?;
+        Ok(objects
+            .iter()
+            .filter(|o| classes.contains(&o.class_name))
+            .map(|o| format.row_of(&rig.velo_from_camera_box(&o.camera_box)))
+            .collect())
+    });
+    let rows = rows.map_err(|e| io_err(&e))?;
+    let flat: Vec<f64> = rows.iter().flatten().copied().collect();
+    let arr = Array2::from_shape_vec((rows.len(), 7), flat).map_err(|e| value_err(e.to_string()))?;
+    Ok(arr.into_pyarray(py))
+}
+
+/// For every box of `boxes` (`[M, 7]`), the indices (int64, ascending) of the points of `points` (float32
+/// `[N, 3 + C]`) inside it: boundary included, `margin` metres added on every side (negative shrinks), the
+/// in-box test the deformation itself uses.
+#[pyfunction]
+#[pyo3(signature = (points, boxes, *, box_format = "openpcdet", margin = 0.0))]
+fn points_in_boxes<'py>(
+    py: Python<'py>,
+    points: &Bound<'py, PyAny>,
+    boxes: PyArrayLike2<'py, f64, AllowTypeChange>,
+    box_format: &str,
+    margin: f64,
+) -> PyResult<Vec<Bound<'py, numpy::PyArray1<i64>>>> {
+    let format = BoxFormat::parse(box_format)?;
+    if !margin.is_finite() {
+        return Err(value_err(format!("margin {margin} is not finite")));
+    }
+    let pts: Vec<[f32; 3]> = points_of(points)?.as_array().rows().into_iter().map(|r| [r[0], r[1], r[2]]).collect();
+    let bxs = boxes_of(boxes.as_array(), format)?;
+    let lists = py.detach(|| vfield_geom::points_in_boxes(&pts, &bxs, margin));
+    Ok(lists.into_iter().map(|l| l.into_iter().map(i64::from).collect::<Vec<_>>().into_pyarray(py)).collect())
+}
+
 /// The module `vfield._vfield`.
 #[pymodule]
 fn _vfield(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<PyFieldBank>()?;
+    m.add_function(wrap_pyfunction!(kitti_boxes, m)?)?;
+    m.add_function(wrap_pyfunction!(points_in_boxes, m)?)?;
     m.add("VfieldError", m.py().get_type::<VfieldError>())?;
     m.add("FORMAT_VERSION", vfield_bank::FORMAT_VERSION)?;
     m.add("__version__", env!("CARGO_PKG_VERSION"))?;

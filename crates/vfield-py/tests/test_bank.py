@@ -221,4 +221,7 @@ def test_the_gil_check_sees_a_held_gil():
     ctypes = pytest.importorskip("ctypes")
     usleep = ctypes.PyDLL(None).usleep
     stall, call = gil_stall(lambda: usleep(200_000))
-    assert stall > 0.9 * call, (stall, call)
+    # No stamp for the whole sleep: compared with the sleep itself, not with the call, which a loaded machine
+    # stretches by the time the thread waits to run again (0.20 s of stall in a 0.26 s call, seen with two
+    # trainings on the two cores).
+    assert stall > 0.95 * 0.2, (stall, call)

@@ -85,6 +85,11 @@ pub struct Args {
     /// detections replaced by the ground truth's (moderate with 2D boxes, "visible" without).
     #[arg(long)]
     pub box_errors: bool,
+    /// Write the box errors and oracle APs as JSON here (implies `--box-errors`):
+    /// `{"match": {max_center_m, min_score}, "classes": [{errors, difficulty, iou, oracles}, ..]}`, one entry per
+    /// class, errors in metres (radians for the yaw), APs in percent, `null` where no pair was matched.
+    #[arg(long)]
+    pub box_errors_json: Option<PathBuf>,
     /// Bootstrap intervals of every AP over frames with this many resamples (0: none; 1000 is the report's).
     #[arg(long, default_value_t = 0)]
     pub bootstrap: usize,
@@ -393,12 +398,24 @@ pub fn run(a: &Args) -> Result<()> {
         }
     }
 
-    if a.box_errors {
+    if a.box_errors || a.box_errors_json.is_some() {
+        let mut diagnoses = Vec::new();
         for c in &cfg.classes {
             let spec = MatchSpec::new(&c.name);
             let d = diagnose(&loaded.frames, c, count_difficulty, &spec)
                 .with_context(|| format!("box errors of {}", c.name))?;
             md.push_str(&markdown(&d, &spec));
+            diagnoses.push(d);
+        }
+        if let Some(path) = &a.box_errors_json {
+            let spec = MatchSpec::new("");
+            let value = serde_json::json!({
+                "match": { "max_center_m": spec.max_center_m, "min_score": spec.min_score },
+                "classes": diagnoses,
+            });
+            let json = serde_json::to_string_pretty(&value).context("serialising the box errors")?;
+            report::write_text(path, &json)?;
+            eprintln!("box errors JSON: {}", path.display());
         }
     }
 

@@ -9,16 +9,20 @@
 `[x, y, z, l, w, h, heading]`; only x, y, z of points inside a deformed box change, along their view ray from
 `origin`. `fields[i]` is the `(group, variant)` box i got, `(-1, -1)` for boxes left alone.
 
+Around the bank: `vfield.kitti_boxes(label, calib)` gives a KITTI label file's LiDAR boxes (OpenPCDet's
+`gt_boxes_lidar`), `vfield.points_in_boxes(points, boxes)` the indices of the points inside each box.
+
 The plug-ins: `vfield.openpcdet` (a `DataAugmentor` entry, `NAME: vfield`) and `vfield.mmdet3d` (the transform
 `VField`). The bank file itself is safetensors: `safetensors.numpy.load_file(path)["fields"]` is the float32
 `[G, N, R, 3]` array of root vectors, `["roots"]` the `[R, 3]` lattice roots in the same order.
 """
 
-from ._vfield import FORMAT_VERSION, FieldBank, VfieldError, __version__
+from ._vfield import FORMAT_VERSION, FieldBank, VfieldError, __version__, kitti_boxes, points_in_boxes
 
 BOX_FORMATS = ("openpcdet", "mmdet3d")
 
-__all__ = ["BOX_FORMATS", "FORMAT_VERSION", "FieldBank", "VfieldError", "__version__", "load"]
+__all__ = ["BOX_FORMATS", "FORMAT_VERSION", "FieldBank", "VfieldError", "__version__", "kitti_boxes", "load",
+           "points_in_boxes"]
 
 _CACHE: "dict[str, FieldBank]" = {}
 

@@ -4,7 +4,9 @@
 //! step is itself resumable: `vfield train --resume`, `vfield learn`'s checkpoints, `vfield sim`'s earlier try,
 //! the baselines' example caches) and recomputes a job whose inputs changed, with its folder emptied first.
 //! Independent jobs run side by side (`--jobs N`); a shard runs only its jobs and waits for the done markers of
-//! the jobs of other shards it needs.
+//! the jobs of other shards it needs. A job runs under an exclusive lock (`jobs/.locks/NAME.lock`), and its
+//! marker is read again once the lock is taken: two runs on one folder wait for each other's jobs instead of
+//! running them twice.
 
 use std::collections::{BTreeMap, BTreeSet};
 use std::io::Write;
@@ -57,6 +59,35 @@ pub fn is_done(root: &Path, name: &str, fingerprint: &str) -> bool {
         .ok()
         .and_then(|t| serde_json::from_str::<serde_json::Value>(&t).ok())
         .is_some_and(|v| v["fingerprint"] == fingerprint)
+}
+
+/// The lock file of a job: beside the job folders, not in its own, which a changed fingerprint empties.
+pub fn lock_path(root: &Path, name: &str) -> PathBuf {
+    root.join(job_dir(".locks")).join(format!("{name}.lock"))
+}
+
+/// Takes a job's lock (an exclusive advisory lock, released when the file is dropped or the process dies), or
+/// `None` when another process holds it. Two runs on one folder (a second terminal, shards on one disk) thus
+/// never run one job twice at a time; a killed run's locks go with it.
+///
+/// # Errors
+/// The lock file cannot be created or locked for another reason than another holder.
+pub fn claim(root: &Path, name: &str) -> Result<Option<std::fs::File>> {
+    let path = lock_path(root, name);
+    if let Some(dir) = path.parent() {
+        std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+    }
+    let file = std::fs::OpenOptions::new()
+        .create(true)
+        .truncate(false)
+        .write(true)
+        .open(&path)
+        .with_context(|| format!("opening {}", path.display()))?;
+    match file.try_lock() {
+        Ok(()) => Ok(Some(file)),
+        Err(std::fs::TryLockError::WouldBlock) => Ok(None),
+        Err(std::fs::TryLockError::Error(e)) => Err(e).with_context(|| format!("locking {}", path.display())),
+    }
 }
 
 /// The jobs of shard `s`: the i-th job (in plan order) belongs to shard `i mod K`.
@@ -137,6 +168,8 @@ pub fn run(root: &Path, jobs: &[Job], mine: &BTreeSet<String>, opts: &RunOptions
     let mut running: BTreeSet<String> = BTreeSet::new();
     let mut failed: BTreeSet<String> = BTreeSet::new();
     let mut waiting_since: BTreeMap<String, Instant> = BTreeMap::new();
+    // Jobs held by another process running on this folder.
+    let mut elsewhere: BTreeSet<String> = BTreeSet::new();
     let mut progress = 0.0f64;
     loop {
         // Skip what can no longer run; start what can.
@@ -157,6 +190,35 @@ pub fn run(root: &Path, jobs: &[Job], mine: &BTreeSet<String>, opts: &RunOptions
             }
             let ready = j.deps.iter().all(|d| done.contains(d));
             if ready && running.len() < opts.parallel {
+                // Another process on this folder may hold the job or have finished it since this run began.
+                let lock = match claim(root, &j.name) {
+                    Ok(lock) => lock,
+                    Err(e) => {
+                        say(format!("FAILED {}: {e:#}", j.name));
+                        out.failed.push((j.name.clone(), format!("{e:#}")));
+                        failed.insert(j.name.clone());
+                        pending.remove(i);
+                        continue;
+                    }
+                };
+                let Some(lock) = lock else {
+                    if elsewhere.insert(j.name.clone()) {
+                        say(format!("wait {}: another process on this folder runs it", j.name));
+                    }
+                    i += 1;
+                    continue;
+                };
+                elsewhere.remove(&j.name);
+                if is_done(root, &j.name, &fps[&j.name]) {
+                    say(format!("done {} (by another process on this folder)", j.name));
+                    done.insert(j.name.clone());
+                    out.reused.push(j.name.clone());
+                    progress += j.cost;
+                    pending.remove(i);
+                    // Something may have become ready: look again from the start.
+                    i = 0;
+                    continue;
+                }
                 running.insert(j.name.clone());
                 let (job, fp, tx, root, exe) =
                     (j.clone(), fps[&j.name].clone(), tx.clone(), root.to_path_buf(), opts.exe.clone());
@@ -165,6 +227,8 @@ pub fn run(root: &Path, jobs: &[Job], mine: &BTreeSet<String>, opts: &RunOptions
                     let r = run_job(&root, &job, &fp, &exe)
                         .map(|()| t.elapsed().as_secs_f64())
                         .map_err(|e| format!("{e:#}"));
+                    // The lock goes with the thread: released when the job has ended, done or not.
+                    drop(lock);
                     let _ = tx.send((job.name, r));
                 });
                 pending.remove(i);
@@ -189,7 +253,10 @@ pub fn run(root: &Path, jobs: &[Job], mine: &BTreeSet<String>, opts: &RunOptions
         if running.is_empty() && pending.is_empty() {
             break;
         }
-        if running.is_empty() && pending.iter().all(|j| j.deps.iter().all(|d| mine.contains(d) || done.contains(d))) {
+        if running.is_empty()
+            && elsewhere.is_empty()
+            && pending.iter().all(|j| j.deps.iter().all(|d| mine.contains(d) || done.contains(d)))
+        {
             // Nothing runs and nothing waits for another shard: the rest needs jobs that will never be done.
             for j in pending.drain(..) {
                 out.skipped.push(j.name.clone());
@@ -373,6 +440,63 @@ mod tests {
         let third = run(&root, &changed, &all, &opts).unwrap();
         assert_eq!((third.reused, third.ran), (vec!["a".to_string()], vec!["b".to_string(), "c".to_string()]));
         assert_eq!(std::fs::read_to_string(dir.path().join("jobs/b/out.txt")).unwrap(), "two");
+    }
+
+    /// A job whose only step fails: run, it would show in `failed`.
+    fn must_not_run(name: &str) -> Job {
+        Job {
+            name: name.into(),
+            deps: Vec::new(),
+            steps: vec![Step::Vfield { args: vec!["must-not-run".into()], capture: None }],
+            cost: 1.0,
+        }
+    }
+
+    fn marker_text(name: &str, fingerprint: &str) -> String {
+        serde_json::json!({ "job": name, "fingerprint": fingerprint, "deps": [] }).to_string()
+    }
+
+    #[test]
+    fn a_job_another_process_holds_is_waited_for_not_run_twice() {
+        let dir = tempfile::tempdir().unwrap();
+        let jobs = [must_not_run("a"), job("b", &["a"], "2")];
+        let fps = fingerprints(&jobs).unwrap();
+        let opts = RunOptions { exe: PathBuf::from("false"), parallel: 2, wait_s: 1, quiet: true };
+        // "Another process" holds `a` before this run starts, and finishes it later.
+        let held = claim(dir.path(), "a").unwrap().expect("a free lock");
+        assert!(claim(dir.path(), "a").unwrap().is_none(), "the lock is exclusive");
+        let (root, j, o) = (dir.path().to_path_buf(), jobs.to_vec(), opts.clone());
+        let t = std::thread::spawn(move || run(&root, &j, &shard_of(&j, None), &o).unwrap());
+        std::thread::sleep(Duration::from_millis(300));
+        assert!(!t.is_finished(), "the run waits for the held job instead of giving up on `b`");
+        std::fs::create_dir_all(dir.path().join("jobs/a")).unwrap();
+        std::fs::write(marker(dir.path(), "a"), marker_text("a", &fps["a"])).unwrap();
+        drop(held);
+        let o = t.join().unwrap();
+        assert!(o.failed.is_empty(), "{:?}", o.failed);
+        assert_eq!((o.reused, o.ran), (vec!["a".to_string()], vec!["b".to_string()]));
+        // A killed holder's lock goes with it: the next run takes it.
+        assert!(claim(dir.path(), "a").unwrap().is_some());
+    }
+
+    #[test]
+    fn a_job_done_since_the_run_began_is_not_run_again() {
+        let dir = tempfile::tempdir().unwrap();
+        let late = must_not_run("late");
+        let fp = fingerprints(std::slice::from_ref(&late)).unwrap()["late"].clone();
+        // `first` runs alone (one slot) and, as another process would, finishes `late` meanwhile.
+        let first = Job {
+            name: "first".into(),
+            deps: Vec::new(),
+            steps: vec![Step::Text { path: job_dir("late").join("done.json"), text: marker_text("late", &fp) }],
+            cost: 1.0,
+        };
+        let jobs = [first, late];
+        let opts = RunOptions { exe: PathBuf::from("false"), parallel: 1, wait_s: 1, quiet: true };
+        std::fs::create_dir_all(dir.path().join("jobs/late")).unwrap();
+        let o = run(dir.path(), &jobs, &shard_of(&jobs, None), &opts).unwrap();
+        assert!(o.failed.is_empty(), "{:?}", o.failed);
+        assert_eq!((o.ran, o.reused), (vec!["first".to_string()], vec!["late".to_string()]));
     }
 
     #[test]
