@@ -1,7 +1,7 @@
 """Summarise scripts/bench_box_errors.sh's `vfield eval --box-errors-json` outputs: per set and row, the APs, the
-oracle 3D AP with the matched boxes' vertical extent from the ground truth, the median absolute box errors and the
-signed mean along the view ray (positive: the box lies farther from the sensor than the ground truth),
-each the mean over the seeds with the seeds' own values. Standard library only.
+oracle 3D APs with the matched boxes' vertical extent, and their range along the view ray, from the ground truth,
+the median absolute box errors and the signed mean along the view ray (positive: the box lies farther from the
+sensor than the ground truth), each the mean over the seeds with the seeds' own values. Standard library only.
 Usage: python3 scripts/bench_box_errors.py OUT "ROW ..." "SEED ..."
 """
 import json
@@ -24,6 +24,7 @@ def parse(path):
     oracles = {o["oracles"]: (o["bev_r40"], o["box3d_r40"]) for o in car["oracles"]}
     out["ap"] = oracles["as predicted"]
     out["ap_vertical"] = oracles["vertical (bottom, height)"]
+    out["ap_range"] = oracles["range (along the ray)"]
     out["matched"] = car["errors"]["matched"]
     return out
 
@@ -40,16 +41,16 @@ def main():
              "crash": "CrashD-like normal crash, visible"}
     for group, title in names.items():
         print(f"\n### {title}\n")
-        print("| row | BEV AP | 3D AP | 3D AP, vertical from GT | median abs along the ray (cm) "
+        print("| row | BEV AP | 3D AP | 3D AP, vertical from GT | 3D AP, range from GT | median abs along the ray (cm) "
               "| along the ray, signed mean (cm) | across the ray (cm) | bottom (cm) | top (cm) | length (cm) |")
-        print("|---|---|---|---|---|---|---|---|---|---|")
+        print("|---|---|---|---|---|---|---|---|---|---|---|")
         for row in rows:
             try:
                 ds = [parse(f"{out}/{row}-s{s}-{group}.json") for s in seeds]
             except FileNotFoundError:
                 continue
             cols = [cell([d["ap"][0] for d in ds]), cell([d["ap"][1] for d in ds]),
-                    cell([d["ap_vertical"][1] for d in ds])]
+                    cell([d["ap_vertical"][1] for d in ds]), cell([d["ap_range"][1] for d in ds])]
             cols += [cell([d[p] for d in ds], 100.0, 1)
                      for p in ["along the ray", "along the ray (signed mean)", "across the ray", "bottom", "top", "length"]]
             print(f"| {row} | " + " | ".join(cols) + " |")

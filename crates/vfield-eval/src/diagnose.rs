@@ -129,11 +129,16 @@ fn sorted(mut v: Vec<f64>) -> Vec<f64> {
     v
 }
 
+/// The unit horizontal view ray to a ground-truth box's centre (+y for a box at the sensor).
+fn ray_of(g: &Box3) -> (f64, f64) {
+    let r = g.bev_distance();
+    if r > 1e-9 { (g.center.x / r, g.center.y / r) } else { (0.0, 1.0) }
+}
+
 /// Signed errors of one pair, in the order of [`PARAMETERS`] (the heading flip is 1 or 0).
 fn pair_errors(g: &Box3, d: &Box3) -> [f64; 9] {
     let (dx, dy) = (d.center.x - g.center.x, d.center.y - g.center.y);
-    let r = g.bev_distance();
-    let (ux, uy) = if r > 1e-9 { (g.center.x / r, g.center.y / r) } else { (0.0, 1.0) };
+    let (ux, uy) = ray_of(g);
     let along = dx * ux + dy * uy;
     let across = -dx * uy + dy * ux;
     let dyaw = wrap_angle(d.yaw - g.yaw);
@@ -212,6 +217,10 @@ pub enum Oracle {
     Width,
     /// Yaw modulo pi (the box's footprint turns; which end is the front is kept).
     Yaw,
+    /// The range: the centre slides along the horizontal view ray to the ground truth's centre (the error
+    /// across the ray is kept). Says what a box placed too near or too far costs, as augmentation that slides
+    /// points along the rays might teach.
+    Range,
     /// The whole BEV footprint: centre x / y, length, width and yaw.
     Footprint,
 }
@@ -225,6 +234,7 @@ impl Oracle {
             Self::Length => "length (near face kept)",
             Self::Width => "width",
             Self::Yaw => "yaw (mod pi)",
+            Self::Range => "range (along the ray)",
             Self::Footprint => "BEV footprint (x, y, l, w, yaw)",
         }
     }
@@ -250,6 +260,12 @@ fn apply(o: Oracle, g: &Box3, d: &mut Box3) {
         Oracle::Yaw => {
             let dyaw = wrap_angle(d.yaw - g.yaw);
             d.yaw = wrap_angle(d.yaw - wrap_angle(2.0 * dyaw) / 2.0);
+        }
+        Oracle::Range => {
+            let (ux, uy) = ray_of(g);
+            let along = (d.center.x - g.center.x) * ux + (d.center.y - g.center.y) * uy;
+            d.center.x -= along * ux;
+            d.center.y -= along * uy;
         }
         Oracle::Footprint => {
             let flipped = wrap_angle(d.yaw - g.yaw).abs() > std::f64::consts::FRAC_PI_2;
@@ -277,12 +293,13 @@ pub fn with_oracles(frames: &[EvalFrame], pairs: &[Pair], oracles: &[Oracle]) ->
 }
 
 /// The oracle sets reported by [`diagnose`]: none, each parameter group alone, and vertical with length.
-pub const ORACLE_SETS: [&[Oracle]; 7] = [
+pub const ORACLE_SETS: [&[Oracle]; 8] = [
     &[],
     &[Oracle::Vertical],
     &[Oracle::Length],
     &[Oracle::Width],
     &[Oracle::Yaw],
+    &[Oracle::Range],
     &[Oracle::Footprint],
     &[Oracle::Vertical, Oracle::Length],
 ];
@@ -445,6 +462,20 @@ mod tests {
         assert!((get("heading flip") - 1.0).abs() < 1e-12);
         // Overlap 1.45 of union 1.55.
         assert!((e.vertical_iou_median - 1.45 / 1.55).abs() < 1e-9);
+    }
+
+    #[test]
+    fn range_oracle_removes_the_error_along_the_ray_and_keeps_the_rest() {
+        // A car ahead and to the left, at 45 degrees: a detection 0.4 m too far along the ray, 0.1 m across it.
+        let g = car(10.0, 10.0, -1.0, 4.0, 1.5, 0.3);
+        let (u, v) = (std::f64::consts::FRAC_1_SQRT_2, std::f64::consts::FRAC_1_SQRT_2);
+        let d = car(10.0 + 0.4 * u - 0.1 * v, 10.0 + 0.4 * v + 0.1 * u, -0.9, 3.7, 1.4, 0.5);
+        let mut m = d;
+        apply(Oracle::Range, &g, &mut m);
+        let e = pair_errors(&g, &m);
+        assert!(e[1].abs() < 1e-12, "along the ray: {}", e[1]);
+        assert!((e[0] - pair_errors(&g, &d)[0]).abs() < 1e-12 && (e[0] - 0.1).abs() < 1e-12, "across: {}", e[0]);
+        assert_eq!((m.center.z, m.size, m.yaw), (d.center.z, d.size, d.yaw));
     }
 
     #[test]
