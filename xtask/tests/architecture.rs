@@ -264,7 +264,10 @@ fn violations(meta: &Value, rules: &[Rule]) -> Result<Vec<String>, String> {
 
 /// `cargo metadata` of this workspace (run in its root, the parent of xtask's manifest directory).
 fn cargo_metadata() -> Result<Value, String> {
-    let root = Path::new(env!("CARGO_MANIFEST_DIR")).parent().unwrap_or(Path::new("."));
+    // The runtime directory first: a test binary reused from a clone at another path has that path built in.
+    let manifest = std::env::var_os("CARGO_MANIFEST_DIR")
+        .map_or_else(|| std::path::PathBuf::from(env!("CARGO_MANIFEST_DIR")), std::path::PathBuf::from);
+    let root = manifest.parent().unwrap_or(Path::new("."));
     let cargo = std::env::var_os("CARGO").unwrap_or_else(|| "cargo".into());
     let out = Command::new(&cargo)
         .args(["metadata", "--format-version", "1"])

@@ -9,9 +9,9 @@ use std::process::{Command, Stdio};
 use criterion::{Criterion, Throughput, criterion_group};
 
 fn data_dir() -> PathBuf {
-    std::env::var_os("VFIELD_SAMPLE_DATA")
-        .map(PathBuf::from)
-        .unwrap_or_else(|| Path::new(env!("CARGO_MANIFEST_DIR")).join("../../../shared/data"))
+    std::env::var_os("VFIELD_SAMPLE_DATA").map(PathBuf::from).unwrap_or_else(|| {
+        crashd_io::sample_data::manifest_dir(env!("CARGO_MANIFEST_DIR")).join("../../../shared/data")
+    })
 }
 
 /// The real training/000001.bin (120,268 points) when present, else a synthetic file of the same size.

@@ -10,7 +10,7 @@ use proptest::prelude::*;
 use vfield_geom::Box3;
 
 fn sample_data() -> Option<PathBuf> {
-    crashd_io::sample_data::locate(Path::new(env!("CARGO_MANIFEST_DIR")))
+    crashd_io::sample_data::locate(&crashd_io::sample_data::manifest_dir(env!("CARGO_MANIFEST_DIR")))
 }
 
 fn rig(path: &Path) -> CameraRig {

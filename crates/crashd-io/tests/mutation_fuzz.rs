@@ -155,7 +155,7 @@ struct Target {
 // Seeds
 
 fn sample_data() -> Option<PathBuf> {
-    crashd_io::sample_data::locate(Path::new(env!("CARGO_MANIFEST_DIR")))
+    crashd_io::sample_data::locate(&crashd_io::sample_data::manifest_dir(env!("CARGO_MANIFEST_DIR")))
 }
 
 /// The files of `dir` ending in `ext`, sorted (none when `dir` is absent).

@@ -4,7 +4,6 @@
 
 #![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
 
-use std::path::Path;
 use std::process::Command;
 
 use crashd_io::pickle::{ArrayData, Value, read_pickle};
@@ -15,7 +14,8 @@ fn arr(v: &Value, key: &str) -> (Vec<usize>, Vec<f64>) {
 
 #[test]
 fn numpy_pickles_written_by_python() {
-    let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../scripts/crashd_io_numpy_pickles.py");
+    let script = crashd_io::sample_data::manifest_dir(env!("CARGO_MANIFEST_DIR"))
+        .join("../../scripts/crashd_io_numpy_pickles.py");
     let dir = tempfile::tempdir().unwrap();
     let out = match Command::new("python3").arg(&script).arg(dir.path()).output() {
         Ok(o) => o,

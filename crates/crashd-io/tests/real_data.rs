@@ -3,13 +3,13 @@
 
 #![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
 
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 
 use crashd_io::infos::{read_dbinfos, read_infos};
 use crashd_io::{BinOptions, Class, FrameSource, KittiDir, KittiOptions, load_all};
 
 fn data_dir() -> Option<PathBuf> {
-    crashd_io::sample_data::locate(Path::new(env!("CARGO_MANIFEST_DIR")))
+    crashd_io::sample_data::locate(&crashd_io::sample_data::manifest_dir(env!("CARGO_MANIFEST_DIR")))
 }
 
 fn angle_diff(a: f64, b: f64) -> f64 {

@@ -3,7 +3,7 @@
 //! the package index is not available.
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
-use std::path::Path;
+use std::path::{Path, PathBuf};
 use std::process::Command;
 
 use vfield_bank::{BankMeta, FieldBank};
@@ -11,7 +11,10 @@ use vfield_geom::field::Lattice;
 use vfield_geom::{Bins, FieldParams, VectorField};
 
 fn snippet() -> String {
-    let doc = std::fs::read_to_string(Path::new(env!("CARGO_MANIFEST_DIR")).join("../../docs/BANK.md")).unwrap();
+    // The runtime directory first: a test binary reused from a clone at another path has that path built in
+    // (crashd_io::sample_data::manifest_dir says why).
+    let dir = std::env::var_os("CARGO_MANIFEST_DIR").map_or_else(|| env!("CARGO_MANIFEST_DIR").into(), PathBuf::from);
+    let doc = std::fs::read_to_string(dir.join("../../docs/BANK.md")).unwrap();
     let body = doc.split("<!-- python-snippet: begin -->").nth(1).unwrap();
     let body = body.split("<!-- python-snippet: end -->").next().unwrap();
     body.trim().trim_start_matches("```python").trim_end_matches("```").trim().to_string()

@@ -369,9 +369,9 @@ fn augment_links_deforms_resumes_and_refuses() {
 }
 
 fn sample_data() -> Option<PathBuf> {
-    let root = std::env::var_os("VFIELD_SAMPLE_DATA")
-        .map(PathBuf::from)
-        .unwrap_or_else(|| Path::new(env!("CARGO_MANIFEST_DIR")).join("../../../shared/data"));
+    let root = std::env::var_os("VFIELD_SAMPLE_DATA").map(PathBuf::from).unwrap_or_else(|| {
+        crashd_io::sample_data::manifest_dir(env!("CARGO_MANIFEST_DIR")).join("../../../shared/data")
+    });
     let p = root.join("kitti-sample");
     p.join("ImageSets/train.txt").is_file().then_some(p)
 }

@@ -239,7 +239,10 @@ fn malformed_line_is_an_error_naming_file_and_line() {
 
 #[test]
 fn real_sample_labels_against_themselves() {
-    let Some(data) = crashd_io::sample_data::locate(Path::new(env!("CARGO_MANIFEST_DIR"))) else { return };
+    let Some(data) = crashd_io::sample_data::locate(&crashd_io::sample_data::manifest_dir(env!("CARGO_MANIFEST_DIR")))
+    else {
+        return;
+    };
     let labels = data.join("kitti-sample/training/label_2");
     if !labels.is_dir() {
         eprintln!("skipped: no sample data at {}", labels.display());

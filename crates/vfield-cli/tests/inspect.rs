@@ -3,7 +3,7 @@
 
 #![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
 
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 use std::process::Command;
 
 fn vfield(args: &[&str]) -> (i32, String, String) {
@@ -16,7 +16,7 @@ fn vfield(args: &[&str]) -> (i32, String, String) {
 }
 
 fn data_dir() -> Option<PathBuf> {
-    crashd_io::sample_data::locate(Path::new(env!("CARGO_MANIFEST_DIR")))
+    crashd_io::sample_data::locate(&crashd_io::sample_data::manifest_dir(env!("CARGO_MANIFEST_DIR")))
 }
 
 #[test]

@@ -216,7 +216,7 @@ fn slurm_array_job_learns_the_same_bank() {
         );
         return;
     }
-    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("../..");
+    let root = crashd_io::sample_data::manifest_dir(env!("CARGO_MANIFEST_DIR")).join("../..");
     let up = Command::new("bash").arg(root.join("scripts/slurm-local.sh")).output().unwrap();
     assert!(up.status.success(), "slurm-local.sh: {}", String::from_utf8_lossy(&up.stderr));
     let st = setup();

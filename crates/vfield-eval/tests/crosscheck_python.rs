@@ -2,7 +2,6 @@
 //! creates its own venv (numpy, numba, mmdet3d from PyPI) and takes a few minutes. Runs when
 //! `VFIELD_CROSSCHECK_PYTHON=1`; otherwise it says why it skipped.
 
-use std::path::Path;
 use std::process::Command;
 
 #[test]
@@ -11,7 +10,7 @@ fn every_ap_matches_the_python_evaluator() {
         eprintln!("skipped: set VFIELD_CROSSCHECK_PYTHON=1 to run scripts/crosscheck_eval.py --quick (needs PyPI)");
         return;
     }
-    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("../..");
+    let root = crashd_io::sample_data::manifest_dir(env!("CARGO_MANIFEST_DIR")).join("../..");
     let status = Command::new("python3")
         .arg(root.join("scripts/crosscheck_eval.py"))
         .arg("--quick")

@@ -3,7 +3,7 @@
 //! (defaults: scene 2, docs/figures/sim_crash_closeup.png). Brighter = higher above the ground.
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 
 use vfield_sim::dataset::{crash_category, render_crash_pair};
 
@@ -11,7 +11,10 @@ fn main() {
     let args: Vec<String> = std::env::args().collect();
     let scene: usize = args.get(1).and_then(|s| s.parse().ok()).unwrap_or(2);
     let out = args.get(2).map_or_else(
-        || Path::new(env!("CARGO_MANIFEST_DIR")).join("../../docs/figures/sim_crash_closeup.png"),
+        || {
+            crashd_io::sample_data::manifest_dir(env!("CARGO_MANIFEST_DIR"))
+                .join("../../docs/figures/sim_crash_closeup.png")
+        },
         PathBuf::from,
     );
     let (damaged, clean) = render_crash_pair(0, scene).unwrap();

@@ -18,7 +18,7 @@ fn sample_data() -> Option<PathBuf> {
     if let Ok(p) = std::env::var("VFIELD_SAMPLE_DATA") {
         return Some(PathBuf::from(p));
     }
-    let p = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../../shared/data");
+    let p = crashd_io::sample_data::manifest_dir(env!("CARGO_MANIFEST_DIR")).join("../../../shared/data");
     p.is_dir().then_some(p)
 }
 
@@ -54,8 +54,10 @@ fn ring_blocks(s: &FrameStats) -> (f64, f64) {
 fn main() {
     let args: Vec<String> = std::env::args().collect();
     let n: usize = args.get(1).and_then(|s| s.parse().ok()).unwrap_or(60);
-    let png_dir =
-        args.get(2).map_or_else(|| Path::new(env!("CARGO_MANIFEST_DIR")).join("../../docs/figures"), PathBuf::from);
+    let png_dir = args.get(2).map_or_else(
+        || crashd_io::sample_data::manifest_dir(env!("CARGO_MANIFEST_DIR")).join("../../docs/figures"),
+        PathBuf::from,
+    );
 
     let mut real = FrameStats::default();
     let mut real_bev = None;

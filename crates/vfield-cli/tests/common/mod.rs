@@ -27,7 +27,8 @@ pub fn fails(args: &[&str]) -> String {
 pub fn tiny_config(dir: &Path, epochs: usize) -> PathBuf {
     let cfg = dir.join("tiny.toml");
     let text = std::fs::read_to_string(
-        Path::new(env!("CARGO_MANIFEST_DIR")).join("../vfield-detect/configs/pointpillars_tiny.toml"),
+        crashd_io::sample_data::manifest_dir(env!("CARGO_MANIFEST_DIR"))
+            .join("../vfield-detect/configs/pointpillars_tiny.toml"),
     )
     .unwrap()
     .replace("epochs = 30", &format!("epochs = {epochs}"));
