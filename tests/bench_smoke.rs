@@ -2,7 +2,8 @@
 //! --profile smoke` runs): every job and the report; a run killed with `kill -9` (the whole process group, as a
 //! lost machine) continues where it stopped and ends with the same metrics as an uninterrupted run; two shards
 //! running side by side on one folder (one by `--shard`, one by a Slurm array task's environment), merged by
-//! `vfield bench report`, give the same metrics again.
+//! `vfield bench report`, give the same metrics again; and two whole runs at once on one folder share the jobs out
+//! through their locks, each job run once, with the same metrics.
 //!
 //! A workspace-level test (the top-level `tests/` folder), built as a test of vfield-cli so that it runs the
 //! `vfield` binary cargo built for it.
@@ -48,7 +49,7 @@ fn done(dir: &Path) -> Vec<String> {
 }
 
 #[test]
-fn smoke_benchmark_resumes_after_kill_9_and_shards_merge_to_the_same_metrics() {
+fn smoke_benchmark_resumes_after_kill_9_shards_merge_and_two_runs_share_a_folder_with_the_same_metrics() {
     let tmp = tempfile::tempdir().unwrap();
 
     // 1. Uninterrupted.
@@ -133,4 +134,45 @@ fn smoke_benchmark_resumes_after_kill_9_and_shards_merge_to_the_same_metrics() {
         c
     });
     assert_eq!(metrics(&sharded), reference, "the merged shards' metrics differ from the unsharded run's");
+
+    // 4. Two whole runs at once on one folder (a second terminal): the job locks share the work out, so every
+    // job runs once, in one of them, and both end with the report.
+    let twice = tmp.path().join("twice");
+    let runs: Vec<_> = (0..2)
+        .map(|_| {
+            let mut c = bench(&twice, &[]);
+            c.stdout(Stdio::piped()).stderr(Stdio::piped());
+            let child = c.spawn().unwrap();
+            std::thread::sleep(Duration::from_millis(300));
+            child
+        })
+        .collect();
+    let mut ran = 0;
+    for r in runs {
+        let o = r.wait_with_output().unwrap();
+        let text = format!("{}{}", String::from_utf8_lossy(&o.stdout), String::from_utf8_lossy(&o.stderr));
+        assert!(o.status.success() && text.contains("0 failed"), "a run failed:\n{text}");
+        ran += jobs_run(&text);
+    }
+    assert_eq!(ran, jobs_run(&log), "the two runs together ran another number of jobs than one run alone");
+    assert_eq!(steps(&twice), steps(&clean), "a job ran its steps more than once");
+    assert_eq!(metrics(&twice), reference, "two runs at once end with other metrics than one run");
+}
+
+/// `N` of the run's last line `N jobs run, M reused, ...`.
+fn jobs_run(log: &str) -> usize {
+    let line = log.lines().rev().find(|l| l.contains(" jobs run, ")).expect("the run's summary line");
+    line.split(" jobs run").next().and_then(|n| n.trim().rsplit(' ').next()).unwrap().parse().unwrap()
+}
+
+/// Per job, how many `vfield` steps its log records.
+fn steps(dir: &Path) -> Vec<(String, usize)> {
+    done(dir)
+        .into_iter()
+        .map(|j| {
+            let log = std::fs::read_to_string(dir.join("jobs").join(&j).join("log.txt")).unwrap_or_default();
+            let n = log.lines().filter(|l| l.starts_with("$ vfield")).count();
+            (j, n)
+        })
+        .collect()
 }
