@@ -228,8 +228,6 @@ fn cell<'a>(recs: &'a [Record], row: &str, col: &(&str, &str, &str, &str, f64, &
         .collect()
 }
 
-/// A cell's summary: (mean, spread) where the spread is the std over seeds (K >= 2) or half the bootstrap
-/// interval's width (one seed), and its text.
 /// A cell's mean, spread, interval and text over its seeds (`c`, one record a seed): the seeds' std and mean ± std,
 /// or for one seed half its bootstrap interval's width and that interval.
 fn summary(c: &[&Record]) -> Option<Summary> {
