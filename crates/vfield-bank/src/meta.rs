@@ -4,10 +4,13 @@
 
 use std::collections::BTreeMap;
 
-use vfield_geom::{Aggregation, Bins, FieldParams, GroupBy};
+use vfield_geom::{Aggregation, Bins, FieldParams, GroupBy, Slide};
 
-/// The version of the file layout this crate writes and reads.
-pub const FORMAT_VERSION: u32 = 1;
+/// The newest version of the file layout this crate writes and reads (it reads every version from 1). A bank is
+/// written with the oldest version that can say what it holds: 1 for the paper's two-sided fields, 2 for a
+/// one-sided [`Slide`] (the `slide` key), so that a reader that only knows version 1 refuses such a bank rather
+/// than applying its fields both ways.
+pub const FORMAT_VERSION: u32 = 2;
 
 /// The detector the fields were learned against.
 #[derive(Debug, Clone, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
@@ -57,6 +60,12 @@ pub struct BankMeta {
 }
 
 impl BankMeta {
+    /// The oldest [`FORMAT_VERSION`] that holds this bank: 1, or 2 for a one-sided [`Slide`].
+    #[must_use]
+    pub fn format_version(&self) -> u32 {
+        if self.params.slide == Slide::Both { 1 } else { 2 }
+    }
+
     /// Metadata of a bank of `bins.len() x variants` fields with defaults for the rest.
     #[must_use]
     pub fn new(params: FieldParams, bins: Bins, variants: usize, class: &str) -> Self {
@@ -110,7 +119,7 @@ impl BankMeta {
             m.insert(k.to_string(), v);
         };
         put("format", "vfield-bank".into());
-        put("format_version", FORMAT_VERSION.to_string());
+        put("format_version", self.format_version().to_string());
         put("class", self.class.clone());
         put("groups", self.groups().to_string());
         put("variants", self.variants.to_string());
@@ -120,6 +129,9 @@ impl BankMeta {
         put("aggregation", p.aggregation.name().to_string());
         put("ray_constraint", p.ray_constraint.to_string());
         put("clamp", p.clamp.to_string());
+        if p.slide != Slide::Both {
+            put("slide", p.slide.name().to_string());
+        }
         put("box_margin", p.box_margin.to_string());
         put("default_box", json(serde_json::json!(p.default_box)));
         put("grouping", Self::group_by_name(self.bins.by).to_string());
@@ -170,9 +182,17 @@ impl BankMeta {
             return Err(MetaError::new("format", P::NotABank { format: get("format")?.clone() }));
         }
         let version = parse_usize("format_version")?;
-        if version != FORMAT_VERSION as usize {
+        if version == 0 || version > FORMAT_VERSION as usize {
             return Err(MetaError::new("format_version", P::Version { version }));
         }
+        // Version 1 cannot hold `slide` (a writer that put one there made a file no reader can trust).
+        let slide = match m.get("slide") {
+            None => Slide::Both,
+            Some(_) if version < 2 => return Err(MetaError::new("slide", P::SlideInVersion1)),
+            Some(name) => {
+                Slide::from_name(name).ok_or_else(|| MetaError::new("slide", P::UnknownSlide { name: name.clone() }))?
+            }
+        };
         let agg = get("aggregation")?;
         let aggregation = Aggregation::from_name(agg)
             .ok_or_else(|| MetaError::new("aggregation", P::UnknownAggregation { name: agg.clone() }))?;
@@ -188,6 +208,7 @@ impl BankMeta {
             ray_constraint: parse_bool("ray_constraint")?,
             clamp: parse_bool("clamp")?,
             box_margin: parse("box_margin")?,
+            slide,
         };
         let by_name = get("grouping")?;
         let by = Self::group_by_from_name(by_name)
@@ -314,7 +335,7 @@ pub enum MetaProblem {
         format: String,
     },
     /// Another format version.
-    #[error("version {version}; this build reads version {FORMAT_VERSION}")]
+    #[error("version {version}; this build reads versions 1 to {FORMAT_VERSION}")]
     Version {
         /// The file's.
         version: usize,
@@ -325,6 +346,15 @@ pub enum MetaProblem {
         /// The name.
         name: String,
     },
+    /// A slide this build does not know.
+    #[error("unknown slide `{name}` (both, away or toward)")]
+    UnknownSlide {
+        /// The name.
+        name: String,
+    },
+    /// A `slide` key in a version-1 file, which has none.
+    #[error("a version-1 bank has no `slide` (one-sided banks are version 2)")]
+    SlideInVersion1,
     /// `default_box` is not three numbers.
     #[error("{numbers} numbers, expected [l, w, h]")]
     BoxLength {
@@ -407,5 +437,28 @@ mod tests {
         let mut bad = strings.clone();
         bad.insert("format_version".into(), "7".into());
         assert_eq!(BankMeta::from_strings(&bad).unwrap_err().key, "format_version");
+    }
+
+    #[test]
+    fn a_one_sided_bank_needs_version_2_and_a_two_sided_one_stays_version_1() {
+        let both = BankMeta::new(FieldParams::default(), Bins::relative_rotation(12), 1, "Car");
+        let s = both.to_strings();
+        assert_eq!((s["format_version"].as_str(), s.get("slide")), ("1", None));
+        for slide in [Slide::Away, Slide::Toward] {
+            let p = FieldParams { slide, ..FieldParams::default() };
+            let m = BankMeta::new(p, Bins::relative_rotation(12), 1, "Car");
+            let strings: std::collections::HashMap<String, String> = m.to_strings().into_iter().collect();
+            assert_eq!((strings["format_version"].as_str(), strings["slide"].as_str()), ("2", slide.name()));
+            assert_eq!(BankMeta::from_strings(&strings).unwrap().params.slide, slide);
+            // A version-1 file cannot say `slide`.
+            let mut v1 = strings.clone();
+            v1.insert("format_version".into(), "1".into());
+            assert_eq!(BankMeta::from_strings(&v1).unwrap_err().key, "slide");
+            let mut bad = strings.clone();
+            bad.insert("slide".into(), "sideways".into());
+            let e = BankMeta::from_strings(&bad).unwrap_err();
+            assert_eq!(e.key, "slide");
+            assert!(e.to_string().contains("sideways"), "{e}");
+        }
     }
 }

@@ -4,7 +4,7 @@
 use std::path::Path;
 
 use serde::{Deserialize, Serialize};
-use vfield_geom::{Aggregation, Bins, FieldParams, GroupBy, Variant};
+use vfield_geom::{Aggregation, Bins, FieldParams, GroupBy, Slide, Variant};
 
 /// Errors of reading a configuration: vfield-detect's (the same file-and-place messages for every TOML of the
 /// project).
@@ -28,6 +28,15 @@ pub struct FieldConfig {
     pub ray_constraint: bool,
     /// Also bound each point's displacement by eps (true).
     pub clamp: bool,
+    /// Which way along the ray points may move: `both` (the paper's), or the one-sided diagnostics `away` (dents
+    /// only) and `toward` (bulges only). Left out of a written config when `both`, so that configs and banks of
+    /// the paper's fields keep their bytes.
+    #[serde(skip_serializing_if = "is_both")]
+    pub slide: String,
+}
+
+fn is_both(s: &str) -> bool {
+    s == Slide::Both.name()
 }
 
 impl Default for FieldConfig {
@@ -41,6 +50,7 @@ impl Default for FieldConfig {
             aggregation: p.aggregation.name().to_string(),
             ray_constraint: p.ray_constraint,
             clamp: p.clamp,
+            slide: p.slide.name().to_string(),
         }
     }
 }
@@ -217,6 +227,8 @@ impl Config {
                 f.aggregation
             ))
         })?;
+        let slide = Slide::from_name(&f.slide)
+            .ok_or_else(|| invalid(format!("field.slide `{}` (use both, away or toward)", f.slide)))?;
         if !(f.eps.is_finite() && f.eps > 0.0) || f.k == 0 {
             return Err(invalid(format!("field.eps ({}) and field.k ({}) must be positive", f.eps, f.k)));
         }
@@ -229,6 +241,7 @@ impl Config {
             ray_constraint: f.ray_constraint,
             clamp: f.clamp,
             box_margin: 0.0,
+            slide,
         };
         let params = match self.variant(path)? {
             // `full` is `[field]` as written (so the aggregation ablation can vary k and the mode).
@@ -306,5 +319,25 @@ mod tests {
         let w = 2.0 * std::f64::consts::PI / 12.0;
         let half = std::f64::consts::FRAC_PI_2;
         assert_eq!(b.bin(half - 0.49 * w), b.bin(half + 0.49 * w));
+    }
+
+    #[test]
+    fn slide_is_read_checked_and_written_only_when_one_sided() {
+        let c = Config::from_toml_str("", Path::new("x.toml")).unwrap();
+        assert_eq!(c.field_params(Path::new("x.toml")).unwrap().slide, Slide::Both);
+        assert!(!c.to_toml().contains("slide"), "{}", c.to_toml());
+        let c = Config::from_toml_str("[field]\nslide = \"away\"\n", Path::new("x.toml")).unwrap();
+        assert_eq!(c.field_params(Path::new("x.toml")).unwrap().slide, Slide::Away);
+        assert!(c.to_toml().contains("slide = \"away\""), "{}", c.to_toml());
+        // A variant keeps the side (a random one-sided field is `no-learn` with `slide`).
+        let c = Config::from_toml_str(
+            "[field]\nslide = \"toward\"\n[learn]\nvariant = \"no-learn\"\n",
+            Path::new("x.toml"),
+        )
+        .unwrap();
+        assert_eq!(c.field_params(Path::new("x.toml")).unwrap().slide, Slide::Toward);
+        // Refused when the file is read, naming it.
+        let e = Config::from_toml_str("[field]\nslide = \"out\"\n", Path::new("x.toml")).unwrap_err();
+        assert!(e.to_string().contains("x.toml") && e.to_string().contains("field.slide `out`"), "{e}");
     }
 }

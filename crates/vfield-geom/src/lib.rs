@@ -71,7 +71,7 @@ mod test_support;
 pub use box3::{Box3, wrap_angle};
 pub use chamfer::{ChamferTo, chamfer_one_way, chamfer_symmetric};
 pub use deformation::{DeformContext, DeformError, DeformReport, Deformation, FieldDeformation, SnResize};
-pub use field::{Aggregation, DeformPlan, FieldError, FieldIndex, FieldParams, Lattice, Variant, VectorField};
+pub use field::{Aggregation, DeformPlan, FieldError, FieldIndex, FieldParams, Lattice, Slide, Variant, VectorField};
 pub use ground::{GroundPlane, ground_plane};
 pub use inbox::{box_index_per_point, count_points_in_boxes, points_in_boxes};
 pub use iou::{bev_overlap_area, iou_3d, iou_3d_matrix, iou_bev, iou_bev_matrix};

@@ -4,7 +4,7 @@
 use nalgebra::Point3;
 use proptest::prelude::*;
 use vfield_geom::Box3;
-use vfield_geom::field::{Aggregation, FieldIndex, FieldParams, Variant, VectorField};
+use vfield_geom::field::{Aggregation, FieldIndex, FieldParams, Slide, Variant, VectorField};
 use vfield_geom::point::xyz_f64;
 use vfield_geom::rng::SplitMix64;
 
@@ -211,6 +211,53 @@ proptest! {
             let ray = (p - origin).normalize();
             let u = plan.rays[row];
             prop_assert!((0..3).all(|a| (f64::from(u[a]) - ray[a]).abs() < 1e-6), "ray {u:?} vs {ray:?}");
+        }
+    }
+
+    /// A one-sided slide keeps the side it allows and nothing else: along the ray, `away` is `max(d, 0)` and
+    /// `toward` `min(d, 0)` of the two-sided displacement's component `d`; across it (unprojected fields) every
+    /// slide moves a point the same. So with the ray constraint the two sides add up to the paper's field, clamp
+    /// included (each point is moved by at most one of them).
+    #[test]
+    fn one_sided_slides_split_the_two_sided_one(
+        b in arb_box(), seed in 0u64..1000, agg in arb_aggregation(), k in 1usize..4, ray in any::<bool>()
+    ) {
+        // The clamp only where it commutes with the split (ray on); off otherwise.
+        let base = FieldParams { aggregation: agg, k, ray_constraint: ray, clamp: ray, ..FieldParams::default() };
+        let idx = index(&base);
+        let field = VectorField::random_uniform(idx.lattice(), base.eps, seed);
+        let points = scene(&b, 300, seed);
+        let origin = Point3::new(0.0, 0.0, 0.3);
+        let moved = |slide: Slide| {
+            let p = FieldParams { slide, ..base };
+            let plan = idx.plan(&points, &b, &origin, &p);
+            let m = plan.displacements(&field).unwrap();
+            (plan, m)
+        };
+        let (plan, both) = moved(Slide::Both);
+        let (plan_a, away) = moved(Slide::Away);
+        let (_, toward) = moved(Slide::Toward);
+        prop_assert_eq!(&plan_a.point_indices, &plan.point_indices);
+        let dot = |m: &[f32; 3], u: &[f32; 3]| m[0] * u[0] + m[1] * u[1] + m[2] * u[2];
+        let (mut kept_a, mut kept_t) = (0, 0);
+        for (i, u) in plan.rays.iter().enumerate() {
+            let (mb, ma, mt) = (both[i], away[i], toward[i]);
+            let d = dot(&mb, u);
+            prop_assert!(dot(&ma, u) >= -1e-6 && dot(&mt, u) <= 1e-6, "point {i}: {ma:?} {mt:?} along {u:?}");
+            prop_assert!((dot(&ma, u) - d.max(0.0)).abs() <= 1e-6, "point {i}: away {ma:?} vs {mb:?}");
+            prop_assert!((dot(&mt, u) - d.min(0.0)).abs() <= 1e-6, "point {i}: toward {mt:?} vs {mb:?}");
+            for a in 0..3 {
+                let across = |m: &[f32; 3]| m[a] - dot(m, u) * u[a];
+                prop_assert!((across(&ma) - across(&mb)).abs() <= 1e-6 && (across(&mt) - across(&mb)).abs() <= 1e-6);
+                if ray {
+                    prop_assert!((ma[a] + mt[a] - mb[a]).abs() <= 1e-6, "point {i}: {ma:?} + {mt:?} vs {mb:?}");
+                }
+            }
+            kept_a += usize::from(d > 1e-4);
+            kept_t += usize::from(d < -1e-4);
+        }
+        if plan.len() >= 40 {
+            prop_assert!(kept_a > 0 && kept_t > 0, "a random field moves points both ways ({kept_a}, {kept_t})");
         }
     }
 

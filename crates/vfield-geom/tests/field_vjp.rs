@@ -1,12 +1,12 @@
 //! The differentiable field: [`DeformPlan::vjp`] is the exact adjoint of [`DeformPlan::displacements`] for every
-//! aggregation, k in {1, 2, 3}, ray projection on and off, the displacement clamp on and off. Checked against
+//! aggregation, k in {1, 2, 3}, ray projection on and off, the displacement clamp on and off, every slide. Checked against
 //! central finite differences of a random linear objective of the displacements, along random directions.
 
 #![allow(clippy::unwrap_used)] // test helpers outside #[test] functions
 
 use nalgebra::Point3;
 use proptest::prelude::*;
-use vfield_geom::field::{Aggregation, FieldIndex, FieldParams, VectorField};
+use vfield_geom::field::{Aggregation, FieldIndex, FieldParams, Slide, VectorField};
 use vfield_geom::rng::SplitMix64;
 use vfield_geom::{Box3, DeformPlan};
 
@@ -35,9 +35,16 @@ fn shifted(field: &VectorField, dir: &[f64], h: f64) -> VectorField {
     f
 }
 
-fn check(aggregation: Aggregation, k: usize, ray: bool, clamp: bool, seed: u64) -> Result<(), TestCaseError> {
+fn check(
+    aggregation: Aggregation,
+    k: usize,
+    ray: bool,
+    clamp: bool,
+    slide: Slide,
+    seed: u64,
+) -> Result<(), TestCaseError> {
     // eps well below the vectors' amplitude, so the clamp rescales many points when it is on.
-    let params = FieldParams { aggregation, k, ray_constraint: ray, clamp, eps: 0.08, ..FieldParams::default() };
+    let params = FieldParams { aggregation, k, ray_constraint: ray, clamp, slide, eps: 0.08, ..FieldParams::default() };
     let index = FieldIndex::new(&params).unwrap();
     let b = Box3::new([11.0, 3.0, -0.9], [4.1, 1.7, 1.5], 0.7);
     let points = car_points(&b, 150, seed);
@@ -47,12 +54,24 @@ fn check(aggregation: Aggregation, k: usize, ray: bool, clamp: bool, seed: u64) 
     let mut rng = SplitMix64::new(seed ^ 11);
     // The objective leaves out the points whose unclamped displacement lies within 1 cm of eps: the clamp has a
     // kink there, and a finite-difference step that crosses it measures another derivative.
+    // A one-sided slide has a kink where the displacement's component along the ray is 0: those within 1 mm
+    // are left out too.
     let unclamped = DeformPlan { clamp: false, ..plan.clone() }.displacements(&field).unwrap();
+    let free = DeformPlan { clamp: false, ray_constraint: false, slide: Slide::Both, ..plan.clone() }
+        .displacements(&field)
+        .unwrap();
+    let along: Vec<f32> = free.iter().zip(&plan.rays).map(|(m, u)| m[0] * u[0] + m[1] * u[1] + m[2] * u[2]).collect();
+    let clipped = along.iter().filter(|&&d| !slide.passes(f64::from(d))).count();
+    if slide != Slide::Both {
+        prop_assert!(clipped >= 10 && clipped + 10 <= along.len(), "{clipped} clipped: a side would go untested");
+    }
     let c: Vec<[f32; 3]> = unclamped
         .iter()
-        .map(|m| {
+        .zip(&along)
+        .map(|(m, d)| {
             let n = (m[0] * m[0] + m[1] * m[1] + m[2] * m[2]).sqrt();
-            let w = if clamp && (n - 0.08).abs() < 0.01 { 0.0 } else { 1.0 };
+            let kink = (clamp && (n - 0.08).abs() < 0.01) || (slide != Slide::Both && d.abs() < 1e-3);
+            let w = if kink { 0.0 } else { 1.0 };
             [0.0; 3].map(|_: f32| w * rng.normal() as f32)
         })
         .collect();
@@ -82,8 +101,9 @@ fn check(aggregation: Aggregation, k: usize, ray: bool, clamp: bool, seed: u64) 
         let scale = grad.iter().map(|g| g * g).sum::<f64>().sqrt().max(1e-9);
         prop_assert!(
             (fd - ad).abs() <= 2e-3 * scale,
-            "{} k {k} ray {ray} clamp {clamp}, direction {trial}: vjp {ad} vs finite difference {fd} (|grad| {scale})",
-            aggregation.name()
+            "{} k {k} ray {ray} clamp {clamp} slide {}, direction {trial}: vjp {ad} vs finite difference {fd} (|grad| {scale})",
+            aggregation.name(),
+            slide.name()
         );
     }
     Ok(())
@@ -97,7 +117,9 @@ proptest! {
             for k in 1..=3 {
                 for ray in [true, false] {
                     for clamp in [true, false] {
-                        check(aggregation, k, ray, clamp, seed)?;
+                        for slide in Slide::ALL {
+                            check(aggregation, k, ray, clamp, slide, seed)?;
+                        }
                     }
                 }
             }

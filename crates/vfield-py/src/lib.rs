@@ -216,9 +216,10 @@ impl PyFieldBank {
     }
 
     /// A bank of random fields, each vector uniform in `[-amplitude, amplitude]^3` (default: eps), in `groups`
-    /// relative-rotation bins: for tests and for the no-learn baseline. Deterministic in `seed`.
+    /// relative-rotation bins: for tests and for the no-learn baseline. Deterministic in `seed`. `slide`: `both`
+    /// (the paper's), or `away` / `toward` for a one-sided bank (format version 2).
     #[staticmethod]
-    #[pyo3(signature = (groups = 1, variants = 1, *, seed = 0, amplitude = None, eps = 0.3, t = 0.2, class_name = "Car"))]
+    #[pyo3(signature = (groups = 1, variants = 1, *, seed = 0, amplitude = None, eps = 0.3, t = 0.2, class_name = "Car", slide = "both"))]
     #[allow(clippy::too_many_arguments)]
     fn random(
         groups: usize,
@@ -228,8 +229,11 @@ impl PyFieldBank {
         eps: f64,
         t: f64,
         class_name: &str,
+        slide: &str,
     ) -> PyResult<Self> {
-        let meta = meta_for(groups, variants, eps, t, class_name)?;
+        let mut meta = meta_for(groups, variants, eps, t, class_name)?;
+        meta.params.slide = vfield_geom::Slide::from_name(slide)
+            .ok_or_else(|| value_err(format!("slide `{slide}` (use both, away or toward)")))?;
         let lattice = Lattice::new(&meta.params).map_err(|e| value_err(chain(&e)))?;
         let a = amplitude.unwrap_or(eps);
         if !(a.is_finite() && a >= 0.0 && a <= eps) {
@@ -308,7 +312,8 @@ impl PyFieldBank {
         self.bank.meta().min_points
     }
 
-    /// The deformation's parameters: t, default_box, eps, k, aggregation, ray_constraint, box_margin, clamp.
+    /// The deformation's parameters: t, default_box, eps, k, aggregation, ray_constraint, box_margin, clamp, slide
+    /// (`both`, the paper's; `away` or `toward` for a one-sided bank).
     #[getter]
     fn params<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
         let p: &FieldParams = &self.bank.meta().params;
@@ -321,6 +326,7 @@ impl PyFieldBank {
         d.set_item("ray_constraint", p.ray_constraint)?;
         d.set_item("box_margin", p.box_margin)?;
         d.set_item("clamp", p.clamp)?;
+        d.set_item("slide", p.slide.name())?;
         Ok(d)
     }
 

@@ -74,6 +74,31 @@ def test_deform_moves_one_eligible_car_along_rays_within_eps(scene):
     assert np.linalg.norm(d, axis=1).max() <= bank.params["eps"] + 1e-5
 
 
+@pytest.mark.parametrize("slide", ["away", "toward"])
+def test_a_one_sided_bank_moves_points_one_way_and_says_so(scene, slide):
+    points, boxes = scene
+    both = vfield.FieldBank.random(3, 2, seed=1)
+    bank = vfield.FieldBank.random(3, 2, seed=1, slide=slide)
+    assert both.params["slide"] == "both" and bank.params["slide"] == slide
+    assert both.metadata["format_version"] == "1" and "slide" not in both.metadata
+    assert bank.metadata["format_version"] == "2" and bank.metadata["slide"] == slide
+    # The side survives the file.
+    assert vfield.FieldBank.from_bytes(bank.to_bytes()).params["slide"] == slide
+    u = points[:, :3].astype(np.float64)
+    u /= np.linalg.norm(u, axis=1, keepdims=True)
+    out_b, fields_b = both.deform(points, boxes, seed=5, fraction=1.0)
+    out, fields = bank.deform(points, boxes, seed=5, fraction=1.0)
+    np.testing.assert_array_equal(fields, fields_b)
+    along_b = np.einsum("nc,nc->n", out_b[:, :3].astype(np.float64) - points[:, :3], u)
+    along = np.einsum("nc,nc->n", out[:, :3].astype(np.float64) - points[:, :3], u)
+    # The same fields, the other side clipped to zero: max(d, 0) or min(d, 0) of the two-sided slide.
+    keep = np.maximum(along_b, 0.0) if slide == "away" else np.minimum(along_b, 0.0)
+    np.testing.assert_allclose(along, keep, atol=2e-5)
+    assert (np.abs(along_b) > 1e-3).sum() > (np.abs(along) > 1e-3).sum() > 0
+    with pytest.raises(ValueError, match="sideways"):
+        vfield.FieldBank.random(1, 1, slide="sideways")
+
+
 def test_the_same_seed_gives_the_same_bytes(scene):
     points, boxes = scene
     bank = vfield.FieldBank.random(3, 2, seed=1)

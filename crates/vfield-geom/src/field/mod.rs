@@ -10,7 +10,7 @@ mod two;
 
 pub use knn::FieldIndex;
 pub use lattice::{Lattice, VectorField};
-pub use params::{Aggregation, FieldError, FieldParams, Variant};
+pub use params::{Aggregation, FieldError, FieldParams, Slide, Variant};
 pub use plan::DeformPlan;
 
 use lattice::root_coordinate;

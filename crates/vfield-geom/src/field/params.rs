@@ -95,6 +95,56 @@ impl Variant {
     }
 }
 
+/// Which way along its view ray a point may move. With the ray constraint a point slides by `clip(v . u) u`; without
+/// it, the displacement's component along the ray is clipped the same way and the rest of it kept. `Both` is the
+/// paper's field. The one-sided kinds are a diagnostic this project adds (docs/METHOD.md, "One-sided slides"):
+/// `Away` only dents (a point can move deeper into its car, never nearer the sensor), `Toward` only bulges.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Default)]
+#[cfg_attr(feature = "serde", derive(serde::Serialize, serde::Deserialize))]
+#[cfg_attr(feature = "serde", serde(rename_all = "kebab-case"))]
+pub enum Slide {
+    /// Either way (the paper's).
+    #[default]
+    Both,
+    /// Only away from the sensor (`v . u >= 0`).
+    Away,
+    /// Only towards the sensor (`v . u <= 0`).
+    Toward,
+}
+
+impl Slide {
+    /// All kinds.
+    pub const ALL: [Self; 3] = [Self::Both, Self::Away, Self::Toward];
+
+    /// The name used in configs and bank metadata.
+    #[must_use]
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Both => "both",
+            Self::Away => "away",
+            Self::Toward => "toward",
+        }
+    }
+
+    /// Parses [`Self::name`].
+    #[must_use]
+    pub fn from_name(s: &str) -> Option<Self> {
+        Self::ALL.into_iter().find(|v| v.name() == s)
+    }
+
+    /// Whether a displacement whose component along the ray is `dot` keeps that component (a zero one is kept:
+    /// a field that starts at zero can still learn either way its side allows).
+    #[inline]
+    #[must_use]
+    pub fn passes(self, dot: f64) -> bool {
+        match self {
+            Self::Both => true,
+            Self::Away => dot >= 0.0,
+            Self::Toward => dot <= 0.0,
+        }
+    }
+}
+
 /// Everything that decides how a field is laid out and applied. Defaults are the paper's (Sec. 4 and supp.):
 /// `t = 0.20 m`, `B_o = 4.6 x 1.8 x 1.6 m` (23 x 9 x 8 = 1656 roots), `eps = 0.30 m`, `k = 2`, ray constraint on.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -119,6 +169,9 @@ pub struct FieldParams {
     /// bounds only the vectors). Off, `sum` aggregation or an unprojected field can move a point up to
     /// `k sqrt(3) eps`.
     pub clamp: bool,
+    /// Which way along the ray points may move ([`Slide::Both`], the paper's, unless a diagnostic asks).
+    #[cfg_attr(feature = "serde", serde(default))]
+    pub slide: Slide,
 }
 
 impl Default for FieldParams {
@@ -132,6 +185,7 @@ impl Default for FieldParams {
             ray_constraint: true,
             box_margin: 0.0,
             clamp: true,
+            slide: Slide::Both,
         }
     }
 }
@@ -213,6 +267,13 @@ mod tests {
         }
         // `distance` is one formula: the default, inverse-distance weighting.
         assert_eq!(Aggregation::from_name("distance"), Some(Aggregation::InverseDistance));
+        for v in Slide::ALL {
+            assert_eq!(Slide::from_name(v.name()), Some(v));
+        }
+        assert_eq!(Slide::from_name("out"), None);
+        assert_eq!(d.slide, Slide::Both);
+        assert!(Slide::Away.passes(0.0) && Slide::Toward.passes(0.0));
+        assert!(!Slide::Away.passes(-1e-9) && !Slide::Toward.passes(1e-9));
         assert_eq!(FieldParams::default().aggregation, Aggregation::InverseDistance);
     }
 }

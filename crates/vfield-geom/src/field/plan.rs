@@ -4,7 +4,7 @@
 
 use nalgebra::{Point3, Vector3};
 
-use super::params::{Aggregation, FieldError, FieldParams};
+use super::params::{Aggregation, FieldError, FieldParams, Slide};
 use super::{FieldIndex, VectorField, two};
 use crate::box3::Box3;
 use crate::point::{PointXyz, xyz_f64};
@@ -76,6 +76,8 @@ pub struct DeformPlan {
     pub cos_sin_yaw: [f32; 2],
     /// Project on the ray.
     pub ray_constraint: bool,
+    /// Which way along the ray points may move.
+    pub slide: Slide,
     /// Bound on `|m|_2`.
     pub eps: f32,
     /// Whether the bound on `|m|_2` applies.
@@ -143,6 +145,7 @@ impl FieldIndex {
             rays: Vec::with_capacity(cap),
             cos_sin_yaw: [1.0, 0.0],
             ray_constraint: params.ray_constraint,
+            slide: params.slide,
             eps: params.eps as f32,
             clamp: params.clamp,
         };
@@ -184,6 +187,7 @@ impl FieldIndex {
         plan.k = k;
         plan.cos_sin_yaw = [c as f32, s as f32];
         plan.ray_constraint = params.ray_constraint;
+        plan.slide = params.slide;
         plan.eps = params.eps as f32;
         plan.clamp = params.clamp;
     }
@@ -234,6 +238,19 @@ impl FieldIndex {
             Err(FieldError::LengthMismatch { vectors: field.vectors.len(), roots: self.lattice.len() })
         }
     }
+}
+
+/// `R(yaw) sum_j w_j v_j` in f32: the weighted sum in the object frame, then one rotation (R is linear).
+#[inline]
+fn rotated_sum(v: &[[f32; 3]], nb: &[u32], w: &[f32], c: f32, s: f32) -> [f32; 3] {
+    let mut a = [0.0f32; 3];
+    for (&r, &wj) in nb.iter().zip(w) {
+        let vj = v[r as usize];
+        a[0] += wj * vj[0];
+        a[1] += wj * vj[1];
+        a[2] += wj * vj[2];
+    }
+    [c * a[0] - s * a[1], s * a[0] + c * a[1], a[2]]
 }
 
 #[inline]
@@ -321,18 +338,16 @@ impl DeformPlan {
         let k = self.k.max(1);
         let rows = self.neighbours.chunks_exact(k).zip(self.weights.chunks_exact(k));
         for (i, (u, (nb, w))) in self.rays.iter().zip(rows).enumerate() {
-            // sum_j w_j v_j in the object frame, then rotate once: R is linear.
-            let mut a = [0.0f32; 3];
-            for (&r, &wj) in nb.iter().zip(w) {
-                let vj = v[r as usize];
-                a[0] += wj * vj[0];
-                a[1] += wj * vj[1];
-                a[2] += wj * vj[2];
-            }
-            let mut m = [c * a[0] - s * a[1], s * a[0] + c * a[1], a[2]];
-            if self.ray_constraint {
+            let mut m = rotated_sum(v, nb, w, c, s);
+            if self.ray_constraint || self.slide != Slide::Both {
                 let dot = m[0] * u[0] + m[1] * u[1] + m[2] * u[2];
-                m = [dot * u[0], dot * u[1], dot * u[2]];
+                let pass = self.slide.passes(f64::from(dot));
+                if self.ray_constraint {
+                    let d = if pass { dot } else { 0.0 };
+                    m = [d * u[0], d * u[1], d * u[2]];
+                } else if !pass {
+                    m = [m[0] - dot * u[0], m[1] - dot * u[1], m[2] - dot * u[2]];
+                }
             }
             // Compare squares first: most displacements are inside the bound and need no square root.
             let n2 = m[0] * m[0] + m[1] * m[1] + m[2] * m[2];
@@ -346,7 +361,8 @@ impl DeformPlan {
     }
     /// The vector-Jacobian product of [`Self::displacements`]: given `grad_m[i] = dL/dm_i` for every planned point
     /// (in plan order), adds `dL/dv` to `grad_field` (3 per root, f64). Per point, backwards through the steps:
-    /// the clamp (`J = eps / |m| (I - m^ m^T)` where it rescaled, `I` elsewhere), the ray projection (`u u^T`),
+    /// the clamp (`J = eps / |m| (I - m^ m^T)` where it rescaled, `I` elsewhere), the ray projection (`u u^T`, or
+    /// where a one-sided [`Slide`] clipped the point, 0 projected and `I - u u^T` unprojected),
     /// the rotation (`R(yaw)^T`), and the aggregation weights (`w_j` to each neighbour root `j`).
     ///
     /// # Errors
@@ -367,7 +383,7 @@ impl DeformPlan {
             return Err(FieldError::LengthMismatch { vectors: field.vectors.len(), roots: max as usize + 1 });
         }
         let rows = self.neighbours.chunks_exact(k).zip(self.weights.chunks_exact(k));
-        for ((u, (nb, w)), g) in self.rays.iter().zip(rows).zip(grad_m) {
+        for (row, ((u, (nb, w)), g)) in self.rays.iter().zip(rows).zip(grad_m).enumerate() {
             let u = u.map(f64::from);
             let mut g = g.map(f64::from);
             // The pre-clamp displacement m1 (recomputed: the forward kept only the result).
@@ -379,9 +395,20 @@ impl DeformPlan {
                 }
             }
             let mut m1 = [c * a[0] - s * a[1], s * a[0] + c * a[1], a[2]];
-            if self.ray_constraint {
+            // The side's decision exactly as the forward made it (in f32), so that both clip the same points.
+            let pass = self.slide == Slide::Both || {
+                let m = rotated_sum(&field.vectors, nb, w, self.cos_sin_yaw[0], self.cos_sin_yaw[1]);
+                let u = self.rays[row];
+                self.slide.passes(f64::from(m[0] * u[0] + m[1] * u[1] + m[2] * u[2]))
+            };
+            if self.ray_constraint || !pass {
                 let dot = m1[0] * u[0] + m1[1] * u[1] + m1[2] * u[2];
-                m1 = [dot * u[0], dot * u[1], dot * u[2]];
+                if self.ray_constraint {
+                    let d = if pass { dot } else { 0.0 };
+                    m1 = [d * u[0], d * u[1], d * u[2]];
+                } else {
+                    m1 = [m1[0] - dot * u[0], m1[1] - dot * u[1], m1[2] - dot * u[2]];
+                }
             }
             let n2 = m1[0] * m1[0] + m1[1] * m1[1] + m1[2] * m1[2];
             let eps = f64::from(self.eps);
@@ -391,9 +418,16 @@ impl DeformPlan {
                 let hg = h[0] * g[0] + h[1] * g[1] + h[2] * g[2];
                 g = [(g[0] - h[0] * hg) * eps / n, (g[1] - h[1] * hg) * eps / n, (g[2] - h[2] * hg) * eps / n];
             }
-            if self.ray_constraint {
+            // Backwards through the ray step: `u u^T` (projected and kept), 0 (projected and clipped),
+            // `I - u u^T` (unprojected and clipped).
+            if self.ray_constraint || !pass {
                 let dot = g[0] * u[0] + g[1] * u[1] + g[2] * u[2];
-                g = [dot * u[0], dot * u[1], dot * u[2]];
+                if self.ray_constraint {
+                    let d = if pass { dot } else { 0.0 };
+                    g = [d * u[0], d * u[1], d * u[2]];
+                } else {
+                    g = [g[0] - dot * u[0], g[1] - dot * u[1], g[2] - dot * u[2]];
+                }
             }
             let ga = [c * g[0] + s * g[1], -s * g[0] + c * g[1], g[2]];
             for (&r, &wj) in nb.iter().zip(w) {
