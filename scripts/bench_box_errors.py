@@ -1,7 +1,8 @@
 """Summarise scripts/bench_box_errors.sh's `vfield eval --box-errors-json` outputs: per set and row, the APs, the
 oracle 3D APs with the matched boxes' vertical extent, and their range along the view ray, from the ground truth,
 the median absolute box errors and the signed mean along the view ray (positive: the box lies farther from the
-sensor than the ground truth), each the mean over the seeds with the seeds' own values. Standard library only.
+sensor than the ground truth) with its standard error over the matched boxes, each the mean over the seeds with
+the seeds' own values. Standard library only.
 Usage: python3 scripts/bench_box_errors.py OUT "ROW ..." "SEED ..."
 """
 import json
@@ -26,7 +27,18 @@ def parse(path):
     out["ap_vertical"] = oracles["vertical (bottom, height)"]
     out["ap_range"] = oracles["range (along the ray)"]
     out["matched"] = car["errors"]["matched"]
+    # The standard error of the signed mean along the ray (older JSONs have no `std`).
+    sd = stats["along the ray"].get("std")
+    out["along se"] = None if sd is None else sd / max(out["matched"], 1) ** 0.5
     return out
+
+
+def se_cell(values):
+    """The standard error of the seeds' mean of signed means, sqrt(sum se^2) / k, with each seed's own se."""
+    if any(v is None for v in values):
+        return "n/a"
+    mean_se = sum(v * v for v in values) ** 0.5 / len(values)
+    return f"{100.0 * mean_se:.1f} ({' / '.join(f'{100.0 * v:.1f}' for v in values)})"
 
 
 def cell(values, scale=1.0, digits=2):
@@ -42,8 +54,9 @@ def main():
     for group, title in names.items():
         print(f"\n### {title}\n")
         print("| row | BEV AP | 3D AP | 3D AP, vertical from GT | 3D AP, range from GT | median abs along the ray (cm) "
-              "| along the ray, signed mean (cm) | across the ray (cm) | bottom (cm) | top (cm) | length (cm) |")
-        print("|---|---|---|---|---|---|---|---|---|---|---|")
+              "| along the ray, signed mean (cm) | its standard error (cm) | across the ray (cm) | bottom (cm) "
+              "| top (cm) | length (cm) |")
+        print("|---|---|---|---|---|---|---|---|---|---|---|---|")
         for row in rows:
             try:
                 ds = [parse(f"{out}/{row}-s{s}-{group}.json") for s in seeds]
@@ -51,8 +64,9 @@ def main():
                 continue
             cols = [cell([d["ap"][0] for d in ds]), cell([d["ap"][1] for d in ds]),
                     cell([d["ap_vertical"][1] for d in ds]), cell([d["ap_range"][1] for d in ds])]
-            cols += [cell([d[p] for d in ds], 100.0, 1)
-                     for p in ["along the ray", "along the ray (signed mean)", "across the ray", "bottom", "top", "length"]]
+            cols += [cell([d[p] for d in ds], 100.0, 1) for p in ["along the ray", "along the ray (signed mean)"]]
+            cols.append(se_cell([d["along se"] for d in ds]))
+            cols += [cell([d[p] for d in ds], 100.0, 1) for p in ["across the ray", "bottom", "top", "length"]]
             print(f"| {row} | " + " | ".join(cols) + " |")
 
 

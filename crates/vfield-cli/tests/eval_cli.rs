@@ -204,6 +204,11 @@ fn box_errors_report_matched_pairs_and_oracle_rows() {
     let along_json = stat("along the ray").unwrap()["median_abs"].as_f64().unwrap();
     assert!((along_json - median).abs() < 5e-4, "{along_json} vs the table's {median}");
     assert_eq!(stat("length").unwrap()["median_abs"].as_f64(), Some(0.0));
+    // The spread of the depth errors 0, 0.1, 0.05 m (sample std 0.05), in the JSON and the table's last column.
+    let std_json = stat("along the ray").unwrap()["std"].as_f64().unwrap();
+    assert!((std_json - 0.05).abs() < 0.01, "{std_json}");
+    let std_table: f64 = along.split('|').nth(5).unwrap().trim().parse().unwrap();
+    assert!((std_json - std_table).abs() < 5e-4, "{along}");
     let oracles: Vec<&str> =
         car["oracles"].as_array().unwrap().iter().map(|o| o["oracles"].as_str().unwrap()).collect();
     assert_eq!(oracles.first(), Some(&"as predicted"));

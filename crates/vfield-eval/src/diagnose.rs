@@ -95,6 +95,9 @@ pub struct ErrorStat {
     pub median_abs: f64,
     /// 90th percentile of the absolute error (linear interpolation, as numpy's default).
     pub p90_abs: f64,
+    /// Sample standard deviation of the signed error (`n - 1`; 0 for one pair, `NaN` for none): `std /
+    /// sqrt(matched)` is the standard error of `mean`.
+    pub std: f64,
 }
 
 /// The errors of the matched detections of one class.
@@ -190,8 +193,13 @@ pub fn box_errors(frames: &[EvalFrame], spec: &MatchSpec, pairs: &[Pair]) -> Box
         .map(|(&name, c)| {
             let n = c.len().max(1) as f64;
             let mean = c.iter().sum::<f64>() / n;
+            let var = match c.len() {
+                0 => f64::NAN,
+                1 => 0.0,
+                _ => c.iter().map(|e| (e - mean).powi(2)).sum::<f64>() / (n - 1.0),
+            };
             let abs = sorted(c.iter().map(|e| e.abs()).collect());
-            ErrorStat { name, mean, median_abs: quantile(&abs, 0.5), p90_abs: quantile(&abs, 0.9) }
+            ErrorStat { name, mean, median_abs: quantile(&abs, 0.5), p90_abs: quantile(&abs, 0.9), std: var.sqrt() }
         })
         .collect();
     let viou = sorted(viou);
@@ -366,14 +374,15 @@ pub fn markdown(d: &Diagnosis, spec: &MatchSpec) -> String {
     let mut s = format!(
         "**Box errors, {}** ({} of {} ground-truth boxes matched: a detection with score >= {} whose BEV centre is \
          within {} m; detection - ground truth, metres / radians)\n\n\
-         | parameter | mean | median abs | 90th pct abs |\n|---|---:|---:|---:|\n",
+         | parameter | mean | median abs | 90th pct abs | std |\n|---|---:|---:|---:|---:|\n",
         e.class, e.matched, e.gt, spec.min_score, spec.max_center_m
     );
     for st in &e.stats {
         if st.name == "heading flip" {
-            s.push_str(&format!("| {} (fraction) | {:.3} | | |\n", st.name, st.mean));
+            s.push_str(&format!("| {} (fraction) | {:.3} | | | |\n", st.name, st.mean));
         } else {
-            s.push_str(&format!("| {} | {:+.3} | {:.3} | {:.3} |\n", st.name, st.mean, st.median_abs, st.p90_abs));
+            let (m, med, p90, sd) = (st.mean, st.median_abs, st.p90_abs, st.std);
+            s.push_str(&format!("| {} | {m:+.3} | {med:.3} | {p90:.3} | {sd:.3} |\n", st.name));
         }
     }
     s.push_str(&format!(
@@ -462,6 +471,30 @@ mod tests {
         assert!((get("heading flip") - 1.0).abs() < 1e-12);
         // Overlap 1.45 of union 1.55.
         assert!((e.vertical_iou_median - 1.45 / 1.55).abs() < 1e-9);
+        // One pair: no spread.
+        assert!(e.stats.iter().all(|s| s.std == 0.0));
+    }
+
+    #[test]
+    fn the_spread_of_the_errors_is_the_sample_std() {
+        // Three cars straight ahead, detected 0, 0.1 and 0.35 m too far: mean 0.15, sample std 0.18028.
+        let gts: Vec<Box3> = (0..3).map(|i| car(10.0 * f64::from(i), 20.0, -1.0, 4.0, 1.5, 0.0)).collect();
+        let shift = [0.0, 0.1, 0.35];
+        let f = frame(
+            gts.clone(),
+            gts.iter().zip(shift).map(|(g, s)| (car(g.center.x, 20.0 + s, -1.0, 4.0, 1.5, 0.0), 0.9)).collect(),
+        );
+        let spec = MatchSpec::new("Car");
+        let pairs = match_detections(std::slice::from_ref(&f), &spec);
+        let e = box_errors(&[f], &spec, &pairs);
+        assert_eq!(e.matched, 3);
+        // Along each car's own ray (the cars to the side see the shift partly across it).
+        let along: Vec<f64> = gts.iter().zip(shift).map(|(g, s)| s * g.center.y / g.bev_distance()).collect();
+        let mean = along.iter().sum::<f64>() / 3.0;
+        let std = (along.iter().map(|a| (a - mean).powi(2)).sum::<f64>() / 2.0).sqrt();
+        let st = e.stats.iter().find(|s| s.name == "along the ray").unwrap();
+        assert!((st.mean - mean).abs() < 1e-9 && (st.std - std).abs() < 1e-9, "{st:?} vs {mean} {std}");
+        assert!(st.std > 0.1);
     }
 
     #[test]
