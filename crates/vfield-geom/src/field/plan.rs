@@ -240,17 +240,55 @@ impl FieldIndex {
     }
 }
 
-/// `R(yaw) sum_j w_j v_j` in f32: the weighted sum in the object frame, then one rotation (R is linear).
+/// `R(yaw) sum_j w_j v_j`: the weighted sum in the object frame, then one rotation (R is linear). In f32 for the
+/// forward, in f64 (from the same f32 inputs) for the adjoint's recomputation.
 #[inline]
-fn rotated_sum(v: &[[f32; 3]], nb: &[u32], w: &[f32], c: f32, s: f32) -> [f32; 3] {
-    let mut a = [0.0f32; 3];
+fn rotated_sum<T: Real>(v: &[[f32; 3]], nb: &[u32], w: &[f32], c: T, s: T) -> [T; 3] {
+    let mut a = [T::default(); 3];
     for (&r, &wj) in nb.iter().zip(w) {
         let vj = v[r as usize];
-        a[0] += wj * vj[0];
-        a[1] += wj * vj[1];
-        a[2] += wj * vj[2];
+        let wj = T::from(wj);
+        a[0] = a[0] + wj * T::from(vj[0]);
+        a[1] = a[1] + wj * T::from(vj[1]);
+        a[2] = a[2] + wj * T::from(vj[2]);
     }
     [c * a[0] - s * a[1], s * a[0] + c * a[1], a[2]]
+}
+
+/// The ray step of one point's displacement `m` (unit ray `u`; `pass`: whether the slide keeps the component
+/// along the ray): with the ray constraint `d u`, `d = m . u`, or 0 where the slide clips it; without it `m`, less
+/// `d u` where the slide clips it. Per point the step is the symmetric matrix `u u^T`, 0, `I` or `I - u u^T`, so
+/// the same function takes a gradient back through it.
+#[inline]
+fn ray_step<T: Real>(m: [T; 3], u: [T; 3], ray_constraint: bool, pass: bool) -> [T; 3] {
+    if pass && !ray_constraint {
+        return m;
+    }
+    let dot = m[0] * u[0] + m[1] * u[1] + m[2] * u[2];
+    if ray_constraint {
+        let d = if pass { dot } else { T::default() };
+        [d * u[0], d * u[1], d * u[2]]
+    } else {
+        [m[0] - dot * u[0], m[1] - dot * u[1], m[2] - dot * u[2]]
+    }
+}
+
+/// f32 or f64, for the steps the forward and the adjoint share.
+trait Real:
+    Copy + Default + From<f32> + std::ops::Add<Output = Self> + std::ops::Sub<Output = Self> + std::ops::Mul<Output = Self>
+{
+}
+impl Real for f32 {}
+impl Real for f64 {}
+
+/// Whether `slide` keeps the component along the ray of the displacement `m()` (f32, as the forward computes it;
+/// `m` is not called for [`Slide::Both`], which keeps every point).
+#[inline]
+fn passes(slide: Slide, m: impl FnOnce() -> [f32; 3], u: [f32; 3]) -> bool {
+    slide == Slide::Both || {
+        let m = m();
+        slide.passes(f64::from(m[0] * u[0] + m[1] * u[1] + m[2] * u[2]))
+    }
 }
 
 #[inline]
@@ -338,17 +376,8 @@ impl DeformPlan {
         let k = self.k.max(1);
         let rows = self.neighbours.chunks_exact(k).zip(self.weights.chunks_exact(k));
         for (i, (u, (nb, w))) in self.rays.iter().zip(rows).enumerate() {
-            let mut m = rotated_sum(v, nb, w, c, s);
-            if self.ray_constraint || self.slide != Slide::Both {
-                let dot = m[0] * u[0] + m[1] * u[1] + m[2] * u[2];
-                let pass = self.slide.passes(f64::from(dot));
-                if self.ray_constraint {
-                    let d = if pass { dot } else { 0.0 };
-                    m = [d * u[0], d * u[1], d * u[2]];
-                } else if !pass {
-                    m = [m[0] - dot * u[0], m[1] - dot * u[1], m[2] - dot * u[2]];
-                }
-            }
+            let m = rotated_sum(v, nb, w, c, s);
+            let mut m = ray_step(m, *u, self.ray_constraint, passes(self.slide, || m, *u));
             // Compare squares first: most displacements are inside the bound and need no square root.
             let n2 = m[0] * m[0] + m[1] * m[1] + m[2] * m[2];
             if self.clamp && n2 > self.eps * self.eps && n2 > 0.0 {
@@ -383,33 +412,14 @@ impl DeformPlan {
             return Err(FieldError::LengthMismatch { vectors: field.vectors.len(), roots: max as usize + 1 });
         }
         let rows = self.neighbours.chunks_exact(k).zip(self.weights.chunks_exact(k));
-        for (row, ((u, (nb, w)), g)) in self.rays.iter().zip(rows).zip(grad_m).enumerate() {
-            let u = u.map(f64::from);
+        let [c32, s32] = self.cos_sin_yaw;
+        for ((u32, (nb, w)), g) in self.rays.iter().zip(rows).zip(grad_m) {
+            let u = u32.map(f64::from);
             let mut g = g.map(f64::from);
-            // The pre-clamp displacement m1 (recomputed: the forward kept only the result).
-            let mut a = [0.0f64; 3];
-            for (&r, &wj) in nb.iter().zip(w) {
-                let vj = field.vectors[r as usize];
-                for d in 0..3 {
-                    a[d] += f64::from(wj) * f64::from(vj[d]);
-                }
-            }
-            let mut m1 = [c * a[0] - s * a[1], s * a[0] + c * a[1], a[2]];
-            // The side's decision exactly as the forward made it (in f32), so that both clip the same points.
-            let pass = self.slide == Slide::Both || {
-                let m = rotated_sum(&field.vectors, nb, w, self.cos_sin_yaw[0], self.cos_sin_yaw[1]);
-                let u = self.rays[row];
-                self.slide.passes(f64::from(m[0] * u[0] + m[1] * u[1] + m[2] * u[2]))
-            };
-            if self.ray_constraint || !pass {
-                let dot = m1[0] * u[0] + m1[1] * u[1] + m1[2] * u[2];
-                if self.ray_constraint {
-                    let d = if pass { dot } else { 0.0 };
-                    m1 = [d * u[0], d * u[1], d * u[2]];
-                } else {
-                    m1 = [m1[0] - dot * u[0], m1[1] - dot * u[1], m1[2] - dot * u[2]];
-                }
-            }
+            // The pre-clamp displacement m1 (recomputed: the forward kept only the result), with the side's
+            // decision exactly as the forward made it (in f32), so that both clip the same points.
+            let pass = passes(self.slide, || rotated_sum(&field.vectors, nb, w, c32, s32), *u32);
+            let m1 = ray_step(rotated_sum(&field.vectors, nb, w, c, s), u, self.ray_constraint, pass);
             let n2 = m1[0] * m1[0] + m1[1] * m1[1] + m1[2] * m1[2];
             let eps = f64::from(self.eps);
             if self.clamp && n2 > eps * eps && n2 > 0.0 {
@@ -418,17 +428,8 @@ impl DeformPlan {
                 let hg = h[0] * g[0] + h[1] * g[1] + h[2] * g[2];
                 g = [(g[0] - h[0] * hg) * eps / n, (g[1] - h[1] * hg) * eps / n, (g[2] - h[2] * hg) * eps / n];
             }
-            // Backwards through the ray step: `u u^T` (projected and kept), 0 (projected and clipped),
-            // `I - u u^T` (unprojected and clipped).
-            if self.ray_constraint || !pass {
-                let dot = g[0] * u[0] + g[1] * u[1] + g[2] * u[2];
-                if self.ray_constraint {
-                    let d = if pass { dot } else { 0.0 };
-                    g = [d * u[0], d * u[1], d * u[2]];
-                } else {
-                    g = [g[0] - dot * u[0], g[1] - dot * u[1], g[2] - dot * u[2]];
-                }
-            }
+            // Backwards through the ray step: the same symmetric map.
+            let g = ray_step(g, u, self.ray_constraint, pass);
             let ga = [c * g[0] + s * g[1], -s * g[0] + c * g[1], g[2]];
             for (&r, &wj) in nb.iter().zip(w) {
                 let o = 3 * r as usize;
