@@ -70,10 +70,27 @@ fn smoke_benchmark_resumes_after_kill_9_shards_merge_and_two_runs_share_a_folder
         assert!(records.iter().any(|r| r["row"] == row && r["metric"] == "asr"), "no ASR of {row}");
     }
     assert!(records.iter().any(|r| r["domain"] == "crashd" && r["counts"].is_array()), "no TP / FP / FN");
+    // Each row's paired difference to the standard row, on every test set, with its interval over frames.
+    for (domain, group) in [("kitti", ""), ("waymo", ""), ("crashd", "normal/crash")] {
+        let d = records.iter().find(|r| {
+            r["row"] == "vfield" && r["metric"] == "3d_minus_standard" && r["domain"] == domain && r["group"] == group
+        });
+        let d = d.unwrap_or_else(|| panic!("no paired difference of the vfield row on {domain} {group}"));
+        assert_eq!(d["over_seeds"], 1, "{d}");
+        let ci = d["ci"].as_array().unwrap();
+        assert!(ci[0].as_f64().unwrap() <= ci[1].as_f64().unwrap(), "{d}");
+    }
+    assert!(!records.iter().any(|r| r["row"] == "standard" && r["metric"] == "3d_minus_standard"));
     let report = std::fs::read_to_string(clean.join("report.md")).unwrap();
-    for must in
-        ["| 3D-VField |", "the paper's", "Table 5", "CrashD breakdown", "figures/ap_per_row.png", "figures/field.png"]
-    {
+    for must in [
+        "| 3D-VField |",
+        "the paper's",
+        "Table 5",
+        "CrashD breakdown",
+        "figures/ap_per_row.png",
+        "figures/field.png",
+        "paired over frames",
+    ] {
         assert!(report.contains(must), "report.md lacks `{must}`");
     }
     for fig in ["ap_per_row.png", "field.png", "pr_standard.png", "pr_vfield.png"] {

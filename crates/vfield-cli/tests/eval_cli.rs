@@ -288,19 +288,24 @@ fn real_sample_labels_against_themselves() {
     }
 }
 
+/// A second detector's predictions in `dir/worse`: `pred`'s, missing frame 000000's second car.
+fn worse_detector(dir: &Path, pred: &Path) -> std::path::PathBuf {
+    let worse = dir.join("worse");
+    for id in ["000000", "000002"] {
+        let text = std::fs::read_to_string(pred.join(format!("{id}.txt"))).unwrap();
+        let keep: Vec<&str> = if id == "000000" { text.lines().take(1).collect() } else { text.lines().collect() };
+        write(&worse, &format!("{id}.txt"), &(keep.join("\n") + "\n"));
+    }
+    worse
+}
+
 /// `--bootstrap N` adds each AP's interval (Markdown and the JSON's `bootstrap`); `--compare DIR` a second
 /// detector's intervals and its paired difference; `--compare` alone is refused.
 #[test]
 fn bootstrap_intervals_and_paired_differences() {
     let tmp = tempfile::tempdir().unwrap();
     let (gt, pred) = setup(tmp.path());
-    // The second detector misses frame 000000's second car.
-    let worse = tmp.path().join("worse");
-    for id in ["000000", "000002"] {
-        let text = std::fs::read_to_string(pred.join(format!("{id}.txt"))).unwrap();
-        let keep: Vec<&str> = if id == "000000" { text.lines().take(1).collect() } else { text.lines().collect() };
-        write(&worse, &format!("{id}.txt"), &(keep.join("\n") + "\n"));
-    }
+    let worse = worse_detector(tmp.path(), &pred);
     let json = tmp.path().join("m.json");
     let run = |extra: &[&str]| {
         vfield()
@@ -348,4 +353,63 @@ fn bootstrap_intervals_and_paired_differences() {
     let refused = run(&["--compare", worse_s]);
     assert!(!refused.status.success());
     assert!(String::from_utf8_lossy(&refused.stderr).contains("--compare needs --bootstrap"));
+}
+
+/// `--pair BASE OTHER` (one pair per seed): the mean over pairs of OTHER minus BASE with its paired interval,
+/// on all frames and per group, in the Markdown and `--pairs-json`; one pair gives `--compare`'s difference, a
+/// pair of a set with itself adds 0 to the sum (so two pairs halve it); refused without `--bootstrap` or with a
+/// lone path.
+#[test]
+fn pairs_average_paired_differences_over_seeds() {
+    let tmp = tempfile::tempdir().unwrap();
+    let (gt, pred) = setup(tmp.path());
+    let worse = worse_detector(tmp.path(), &pred);
+    let groups = tmp.path().join("groups.txt");
+    std::fs::write(&groups, "000000 near\n000001 near\n000002 far\n").unwrap();
+    let run = |extra: &[&str]| {
+        vfield()
+            .args(["eval", "--gt"])
+            .arg(&gt)
+            .arg("--pred")
+            .arg(&pred)
+            .args(["--classes", "Car", "--metrics", "3d", "--bootstrap", "100", "--bootstrap-seed", "2"])
+            .args(extra)
+            .output()
+            .unwrap()
+    };
+    let (p, w) = (pred.to_str().unwrap(), worse.to_str().unwrap());
+    let (cmp_json, one_json, two_json) =
+        (tmp.path().join("c.json"), tmp.path().join("one.json"), tmp.path().join("two.json"));
+    let s = |x: &std::path::Path| x.to_str().unwrap().to_string();
+    let g = s(&groups);
+    assert!(run(&["--compare", w, "--json", &s(&cmp_json)]).status.success());
+    let out = run(&["--pair", p, w, "--pairs-json", &s(&one_json), "--groups", &g]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(stdout.contains("**Paired differences** (mean over 1 pairs"), "{stdout}");
+    assert!(stdout.contains("| near | Car | 3d |") && stdout.contains("| far | Car | 3d |"), "{stdout}");
+    let out = run(&["--pair", p, w, "--pair", p, p, "--pairs-json", &s(&two_json), "--groups", &g]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let read = |path: &std::path::Path| -> serde_json::Value {
+        serde_json::from_str(&std::fs::read_to_string(path).unwrap()).unwrap()
+    };
+    let (c, one, two) = (read(&cmp_json), read(&one_json), read(&two_json));
+    let at = |rows: &serde_json::Value, field: &str| -> f64 {
+        let r = rows.as_array().unwrap().iter().find(|r| r["difficulty"] == "all").unwrap();
+        r[field].as_f64().unwrap_or_else(|| r["ap_r40_ci"][field].as_f64().unwrap())
+    };
+    let d = at(&c["bootstrap"]["differences"][0], "ap_r40");
+    assert!(d < 0.0, "the worse detector loses AP: {d}");
+    assert_eq!(at(&one["all"]["rows"], "ap_r40"), d);
+    assert_eq!(at(&one["all"]["rows"], "lo"), at(&c["bootstrap"]["differences"][0], "lo"));
+    assert!((at(&two["all"]["rows"], "ap_r40") - d / 2.0).abs() < 1e-9, "{two}");
+    assert_eq!(two["all"]["pairs"], 2);
+    assert_eq!(two["pairs"].as_array().unwrap().len(), 2);
+    assert_eq!(one["groups"]["near"]["frames"], 2);
+    assert_eq!(one["groups"]["far"]["frames"], 1);
+    let refused =
+        vfield().args(["eval", "--gt"]).arg(&gt).arg("--pred").arg(&pred).args(["--pair", p, w]).output().unwrap();
+    assert!(String::from_utf8_lossy(&refused.stderr).contains("--pair needs --bootstrap"), "{refused:?}");
+    let lone = run(&["--pair", p]);
+    assert!(!lone.status.success());
 }

@@ -164,25 +164,7 @@ pub fn bootstrap(
     config: &EvalConfig,
     spec: &BootstrapSpec,
 ) -> Result<Bootstrap, EvalError> {
-    let first = sets.first().ok_or_else(|| EvalError::Config("bootstrap: no prediction set".into()))?;
-    check_spec(spec)?;
-    for (k, s) in sets.iter().enumerate().skip(1) {
-        let same = s.frames.len() == first.frames.len()
-            && s.frames.iter().zip(first.frames).all(|(a, b)| a.id == b.id && a.gt == b.gt);
-        if !same {
-            return Err(EvalError::Config(format!(
-                "bootstrap: prediction set {k} is not of the frames of set 0 (other ids, order or ground truth)"
-            )));
-        }
-    }
-    let idx: Vec<usize> = subset
-        .map_or_else(|| (0..first.frames.len()).collect(), <[usize]>::to_vec)
-        .into_iter()
-        .filter(|&k| k < first.frames.len())
-        .collect();
-    if idx.is_empty() {
-        return Err(EvalError::Config("bootstrap: no frame to resample".into()));
-    }
+    let idx = checked_indices(sets, subset, spec)?;
     let views: Vec<(&PreparedFrames<'_>, &[usize])> = sets.iter().map(|s| (*s, idx.as_slice())).collect();
     resample_views(&views, config, spec)
 }
@@ -216,6 +198,35 @@ pub fn bootstrap_twins(
     resample_views(&[(set, clean.as_slice()), (set, crash.as_slice())], config, spec)
 }
 
+/// The frame indices to resample (`subset`, or all frames; those past the frames dropped), after checking the
+/// spec and that every set is of the first set's frames.
+fn checked_indices(
+    sets: &[&PreparedFrames<'_>],
+    subset: Option<&[usize]>,
+    spec: &BootstrapSpec,
+) -> Result<Vec<usize>, EvalError> {
+    let first = sets.first().ok_or_else(|| EvalError::Config("bootstrap: no prediction set".into()))?;
+    check_spec(spec)?;
+    for (k, s) in sets.iter().enumerate().skip(1) {
+        let same = s.frames.len() == first.frames.len()
+            && s.frames.iter().zip(first.frames).all(|(a, b)| a.id == b.id && a.gt == b.gt);
+        if !same {
+            return Err(EvalError::Config(format!(
+                "bootstrap: prediction set {k} is not of the frames of set 0 (other ids, order or ground truth)"
+            )));
+        }
+    }
+    let idx: Vec<usize> = subset
+        .map_or_else(|| (0..first.frames.len()).collect(), <[usize]>::to_vec)
+        .into_iter()
+        .filter(|&k| k < first.frames.len())
+        .collect();
+    if idx.is_empty() {
+        return Err(EvalError::Config("bootstrap: no frame to resample".into()));
+    }
+    Ok(idx)
+}
+
 fn check_spec(spec: &BootstrapSpec) -> Result<(), EvalError> {
     if spec.resamples < 2 {
         return Err(EvalError::Config(format!("bootstrap: {} resamples (at least 2)", spec.resamples)));
@@ -226,13 +237,38 @@ fn check_spec(spec: &BootstrapSpec) -> Result<(), EvalError> {
     Ok(())
 }
 
+/// What resampling the views gave: each view's rows on all its frames, every resample's figures, and which run
+/// and metric each view's row is (to pair rows of views with and without AOS).
+struct Resampled {
+    frames: usize,
+    full: Vec<Vec<ApRow>>,
+    draws: Vec<Draw>,
+    layouts: Vec<Vec<(usize, Metric)>>,
+}
+
+impl Resampled {
+    /// View `k`'s figure of its row `i`: in a resample, or on all frames.
+    fn of(&self, k: usize, i: usize, draw: Option<&Draw>) -> (f64, f64) {
+        draw.map_or((self.full[k][i].ap_r40, self.full[k][i].ap_r11), |d| d[k][i])
+    }
+
+    /// For each of view `k`'s rows that view `j` has too: (its index in `k`, its index in `j`).
+    fn paired_rows(&self, k: usize, j: usize) -> Vec<(usize, usize)> {
+        self.layouts[k]
+            .iter()
+            .enumerate()
+            .filter_map(|(i, slot)| Some((i, self.layouts[j].iter().position(|s| s == slot)?)))
+            .collect()
+    }
+}
+
 /// Resamples positions `0..m` of every view (a prediction set and `m` of its frame indices) with the same draws.
 /// Each view's matching problems are built once: its figures on all frames and in every resample come from them.
-fn resample_views(
+fn resample(
     views: &[(&PreparedFrames<'_>, &[usize])],
     config: &EvalConfig,
     spec: &BootstrapSpec,
-) -> Result<Bootstrap, EvalError> {
+) -> Result<Resampled, EvalError> {
     let m = views.first().map_or(0, |v| v.1.len());
     let runs = devkit_runs(config);
     let aos: Vec<bool> = views.iter().map(|(s, idx)| s.check(Some(idx), config)).collect::<Result<_, _>>()?;
@@ -284,28 +320,114 @@ fn resample_views(
                 .collect()
         })
         .collect();
-    // View k's figure of its row i: in a resample, or on all frames.
-    let of = |k: usize, i: usize, draw: Option<&Draw>| draw.map_or((full[k][i].ap_r40, full[k][i].ap_r11), |d| d[k][i]);
+    Ok(Resampled { frames: m, full, draws, layouts })
+}
+
+/// [`resample`], then each view's intervals and each view's paired difference to the first.
+fn resample_views(
+    views: &[(&PreparedFrames<'_>, &[usize])],
+    config: &EvalConfig,
+    spec: &BootstrapSpec,
+) -> Result<Bootstrap, EvalError> {
+    let rs = resample(views, config, spec)?;
     let sets_out: Vec<Vec<RowInterval>> = (0..views.len())
-        .map(|k| interval_rows(full[k].iter().collect(), &draws, spec.confidence, |i, d| of(k, i, d)))
+        .map(|k| interval_rows(rs.full[k].iter().collect(), &rs.draws, spec.confidence, |i, d| rs.of(k, i, d)))
         .collect();
     // A difference pairs the rows of the same run and metric (a view without AOS has no AOS row to pair).
     let differences: Vec<Vec<RowInterval>> = (1..views.len())
         .map(|k| {
-            let pairs: Vec<(usize, usize)> = layouts[k]
-                .iter()
-                .enumerate()
-                .filter_map(|(i, slot)| Some((i, layouts[0].iter().position(|s| s == slot)?)))
-                .collect();
-            let rows: Vec<&ApRow> = pairs.iter().map(|&(i, _)| &full[k][i]).collect();
-            interval_rows(rows, &draws, spec.confidence, |p, d| {
+            let pairs = rs.paired_rows(k, 0);
+            let rows: Vec<&ApRow> = pairs.iter().map(|&(i, _)| &rs.full[k][i]).collect();
+            interval_rows(rows, &rs.draws, spec.confidence, |p, d| {
                 let (i, j) = pairs[p];
-                let (a, b) = (of(0, j, d), of(k, i, d));
+                let (a, b) = (rs.of(0, j, d), rs.of(k, i, d));
                 (b.0 - a.0, b.1 - a.1)
             })
         })
         .collect();
-    Ok(Bootstrap { spec: *spec, frames: m, sets: sets_out, differences })
+    Ok(Bootstrap { spec: *spec, frames: rs.frames, sets: sets_out, differences })
+}
+
+/// The mean over pairs of detectors of their paired difference, with its interval over frames.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct PairedMean {
+    /// How it was drawn.
+    pub spec: BootstrapSpec,
+    /// Frames resampled.
+    pub frames: usize,
+    /// Pairs averaged.
+    pub pairs: usize,
+    /// Per AP row that every set of every pair has: the mean over pairs of (second minus first), on all frames,
+    /// and its interval (every set resampled with the same draws); `num_gt` is the first pair's first set's.
+    pub rows: Vec<RowInterval>,
+}
+
+impl PairedMean {
+    /// The row of a class / metric / difficulty.
+    #[must_use]
+    pub fn get(&self, class: &str, metric: Metric, difficulty: Difficulty) -> Option<&RowInterval> {
+        self.rows.iter().find(|r| r.class == class && r.metric == metric && r.difficulty == difficulty)
+    }
+}
+
+/// The difference between two detectors that seeds of a training make, measured on one test set: for pairs
+/// `(base_k, other_k)` (seed `k` of each; all of the same frames), the mean over `k` of `AP(other_k) - AP(base_k)`
+/// and its bootstrap interval, every set resampled with the same draws of frames. Its interval is the test set's
+/// sampling of that mean; the seeds' spread of the differences is the training's, which the interval leaves out.
+/// On `subset` of the frames (all when `None`).
+///
+/// # Errors
+/// As [`bootstrap`]; [`EvalError::Config`] for no pair.
+pub fn bootstrap_pairs(
+    pairs: &[(&PreparedFrames<'_>, &PreparedFrames<'_>)],
+    subset: Option<&[usize]>,
+    config: &EvalConfig,
+    spec: &BootstrapSpec,
+) -> Result<PairedMean, EvalError> {
+    if pairs.is_empty() {
+        return Err(EvalError::Config("bootstrap: no pair of prediction sets".into()));
+    }
+    let sets: Vec<&PreparedFrames<'_>> = pairs.iter().flat_map(|&(a, b)| [a, b]).collect();
+    let idx = checked_indices(&sets, subset, spec)?;
+    let views: Vec<(&PreparedFrames<'_>, &[usize])> = sets.iter().map(|s| (*s, idx.as_slice())).collect();
+    let rs = resample(&views, config, spec)?;
+    // The rows of the first base that every other set has: (index in each view).
+    let slots: Vec<Vec<usize>> = (0..rs.layouts[0].len())
+        .filter_map(|i| {
+            let slot = rs.layouts[0][i];
+            rs.layouts.iter().map(|l| l.iter().position(|s| *s == slot)).collect::<Option<Vec<usize>>>()
+        })
+        .collect();
+    let n = pairs.len() as f64;
+    let rows: Vec<&ApRow> = slots.iter().map(|at| &rs.full[0][at[0]]).collect();
+    let rows = interval_rows(rows, &rs.draws, spec.confidence, |p, d| {
+        let at = &slots[p];
+        let (mut r40, mut r11) = (0.0, 0.0);
+        for k in 0..pairs.len() {
+            let (a, b) = (rs.of(2 * k, at[2 * k], d), rs.of(2 * k + 1, at[2 * k + 1], d));
+            r40 += b.0 - a.0;
+            r11 += b.1 - a.1;
+        }
+        (r40 / n, r11 / n)
+    });
+    Ok(PairedMean { spec: *spec, frames: rs.frames, pairs: pairs.len(), rows })
+}
+
+/// [`bootstrap_pairs`] of every group of the first set's frames, each resampling its own frames.
+///
+/// # Errors
+/// As [`bootstrap_pairs`].
+pub fn bootstrap_pairs_groups(
+    pairs: &[(&PreparedFrames<'_>, &PreparedFrames<'_>)],
+    config: &EvalConfig,
+    spec: &BootstrapSpec,
+) -> Result<BTreeMap<String, PairedMean>, EvalError> {
+    let first = pairs.first().ok_or_else(|| EvalError::Config("bootstrap: no pair of prediction sets".into()))?.0;
+    let mut out = BTreeMap::new();
+    for (group, idx) in group_indices(first.frames) {
+        out.insert(group, bootstrap_pairs(pairs, Some(&idx), config, spec)?);
+    }
+    Ok(out)
 }
 
 /// [`bootstrap`] of every group of the first set's frames ([`crate::breakdown::group_indices`]), each

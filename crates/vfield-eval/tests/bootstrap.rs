@@ -189,3 +189,65 @@ fn differences_pair_rows_by_metric_not_position() {
         assert_eq!((r.ap_r40, r.ap_r40_ci.lo, r.ap_r40_ci.hi), (0.0, 0.0, 0.0), "{r:?}");
     }
 }
+
+/// The mean of paired differences over pairs of detectors (seeds): one pair is the plain paired difference, a
+/// pair of a set with itself is exactly 0, the mean of two pairs is the mean of their differences with a spread no
+/// larger than theirs on average, and groups resample their own frames.
+#[test]
+fn pairs_average_paired_differences_over_seeds() {
+    use vfield_eval::bootstrap::{bootstrap_pairs, bootstrap_pairs_groups};
+    let frames = kitti_like(60, 4, 12, 51);
+    let worse = degraded(&frames);
+    let much_worse = degraded(&worse);
+    let (a, b, c) =
+        (PreparedFrames::new(&frames, true), PreparedFrames::new(&worse, true), PreparedFrames::new(&much_worse, true));
+    let key = ("Car", Metric::Box3d, Difficulty::All);
+    let one = bootstrap_pairs(&[(&a, &b)], None, &config(), &spec(200)).unwrap();
+    let plain = bootstrap(&[&a, &b], None, &config(), &spec(200)).unwrap();
+    assert_eq!((one.pairs, one.frames, one.rows.len()), (1, 60, plain.differences[0].len()));
+    for (p, d) in one.rows.iter().zip(&plain.differences[0]) {
+        assert_eq!((p.ap_r40, p.ap_r40_ci, p.ap_r11, p.ap_r11_ci), (d.ap_r40, d.ap_r40_ci, d.ap_r11, d.ap_r11_ci));
+    }
+    let zero = bootstrap_pairs(&[(&a, &a), (&b, &b)], None, &config(), &spec(50)).unwrap();
+    for r in &zero.rows {
+        assert_eq!((r.ap_r40, r.ap_r40_ci.lo, r.ap_r40_ci.hi, r.ap_r40_ci.std), (0.0, 0.0, 0.0, 0.0), "{r:?}");
+    }
+    let two = bootstrap_pairs(&[(&a, &b), (&a, &c)], None, &config(), &spec(200)).unwrap();
+    let other = bootstrap_pairs(&[(&a, &c)], None, &config(), &spec(200)).unwrap();
+    let (m, x, y) = (
+        two.get(key.0, key.1, key.2).unwrap(),
+        one.get(key.0, key.1, key.2).unwrap(),
+        other.get(key.0, key.1, key.2).unwrap(),
+    );
+    assert!((m.ap_r40 - 0.5 * (x.ap_r40 + y.ap_r40)).abs() < 1e-9, "{m:?} {x:?} {y:?}");
+    assert!(m.ap_r40 < 0.0 && m.ap_r40_ci.excludes(0.0), "{m:?}");
+    assert!(m.ap_r40_ci.std <= 0.5 * (x.ap_r40_ci.std + y.ap_r40_ci.std) + 1e-9, "{m:?} {x:?} {y:?}");
+    // A pair's order matters: (b, a) is minus (a, b).
+    let back = bootstrap_pairs(&[(&b, &a)], None, &config(), &spec(200)).unwrap();
+    let r = back.get(key.0, key.1, key.2).unwrap();
+    assert!((r.ap_r40 + x.ap_r40).abs() < 1e-12 && (r.ap_r40_ci.lo + x.ap_r40_ci.hi).abs() < 1e-9, "{r:?} {x:?}");
+    // Groups: each resamples its own frames; the frames of group "half" alone give the same figures.
+    let tag = |fs: &[EvalFrame]| -> Vec<EvalFrame> {
+        fs.iter()
+            .enumerate()
+            .map(|(k, f)| {
+                let mut f = f.clone();
+                f.groups = if k < 30 { vec!["half".into()] } else { vec![] };
+                f
+            })
+            .collect()
+    };
+    let (ga, gb) = (tag(&frames), tag(&worse));
+    let (pa, pb) = (PreparedFrames::new(&ga, true), PreparedFrames::new(&gb, true));
+    let groups = bootstrap_pairs_groups(&[(&pa, &pb)], &config(), &spec(100)).unwrap();
+    let subset: Vec<usize> = (0..30).collect();
+    assert_eq!(groups.keys().collect::<Vec<_>>(), ["half"]);
+    assert_eq!(groups["half"], bootstrap_pairs(&[(&pa, &pb)], Some(&subset), &config(), &spec(100)).unwrap());
+    assert_eq!(groups["half"].frames, 30);
+    // What it refuses: no pair, a pair of other frames.
+    let q = kitti_like(60, 4, 12, 52);
+    let q = PreparedFrames::new(&q, true);
+    assert!(bootstrap_pairs(&[], None, &config(), &spec(10)).unwrap_err().to_string().contains("no pair"));
+    let err = bootstrap_pairs(&[(&a, &b), (&a, &q)], None, &config(), &spec(10)).unwrap_err().to_string();
+    assert!(err.contains("not of the frames of set 0"), "{err}");
+}

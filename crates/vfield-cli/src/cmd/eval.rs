@@ -7,7 +7,9 @@ use std::time::Instant;
 
 use anyhow::{Context, Result, bail};
 use vfield_eval::asr::{AsrSpec, attack_success_rate};
-use vfield_eval::bootstrap::{BootstrapSpec, bootstrap, bootstrap_groups, bootstrap_twins};
+use vfield_eval::bootstrap::{
+    BootstrapSpec, PairedMean, bootstrap, bootstrap_groups, bootstrap_pairs, bootstrap_pairs_groups, bootstrap_twins,
+};
 use vfield_eval::breakdown::{CrashdSplits, evaluate_groups};
 use vfield_eval::config::{class_specs, parse_score_threshold};
 use vfield_eval::counts::{TABLE12_IOUS, tp_fp_fn};
@@ -103,6 +105,16 @@ pub struct Args {
     /// intervals and its paired difference to `--pred` (the same resampled frames for both).
     #[arg(long)]
     pub compare: Vec<PathBuf>,
+    /// A pair of detectors' predictions of the same frames, `BASE OTHER` (repeatable: one pair per training seed):
+    /// with `--bootstrap`, the mean over pairs of OTHER's AP minus BASE's and its interval over frames, every set
+    /// resampled with the same draws (per group too with `--groups` / `--crashd-splits`). The interval is the test
+    /// set's sampling of a difference between two recipes; the seeds' spread is the training's.
+    #[arg(long, num_args = 2, value_names = ["BASE", "OTHER"])]
+    pub pair: Vec<PathBuf>,
+    /// Write the `--pair` differences as JSON here:
+    /// `{"pairs": [[BASE, OTHER], ..], "all": {frames, pairs, spec, rows}, "groups": {"GROUP": {..}, ..}}`.
+    #[arg(long, requires = "pair")]
+    pub pairs_json: Option<PathBuf>,
     /// Print only the timing and the output paths, not the tables.
     #[arg(long)]
     pub quiet: bool,
@@ -220,6 +232,90 @@ fn print_findings(loaded: &vfield_eval::dataset::Loaded, pred: &Path) {
     }
 }
 
+/// Other detectors' predictions of `loaded`'s frames (`--compare`, `--pair`), each frame with `loaded`'s groups;
+/// their readers' warnings printed under `flag`.
+fn load_others(
+    flag: &str,
+    dirs: &[PathBuf],
+    loaded: &Loaded,
+    load: &dyn Fn(&Path) -> Result<Loaded>,
+) -> Result<Vec<Vec<vfield_eval::EvalFrame>>> {
+    dirs.iter()
+        .map(|dir| {
+            let other = load(dir).with_context(|| format!("{flag} {}", dir.display()))?;
+            for w in &other.warnings {
+                eprintln!("warning: {flag} {}: {w}", dir.display());
+            }
+            let mut frames = other.frames;
+            for (f, base) in frames.iter_mut().zip(&loaded.frames) {
+                f.groups.clone_from(&base.groups);
+            }
+            Ok(frames)
+        })
+        .collect()
+}
+
+/// `--pair BASE OTHER ...`: the mean paired difference over the pairs, on all frames and per group; its Markdown
+/// and JSON.
+fn pairs_report(
+    a: &Args,
+    loaded: &Loaded,
+    load: &dyn Fn(&Path) -> Result<Loaded>,
+    cfg: &EvalConfig,
+    with_2d: bool,
+    grouped: bool,
+) -> Result<(String, String)> {
+    if a.bootstrap == 0 {
+        bail!("--pair needs --bootstrap N (the paired differences are bootstrap intervals; 1000 is usual)");
+    }
+    let sets = load_others("--pair", &a.pair, loaded, load)?;
+    let prepared: Vec<PreparedFrames<'_>> = sets.iter().map(|f| PreparedFrames::new(f, with_2d)).collect();
+    let pairs: Vec<(&PreparedFrames<'_>, &PreparedFrames<'_>)> =
+        prepared.chunks_exact(2).map(|p| (&p[0], &p[1])).collect();
+    let t = Instant::now();
+    let all = bootstrap_pairs(&pairs, None, cfg, &bootstrap_spec(a))?;
+    let by_group = if grouped { bootstrap_pairs_groups(&pairs, cfg, &bootstrap_spec(a))? } else { BTreeMap::new() };
+    eprintln!(
+        "paired differences: {} pairs, {} resamples in {:.3} s",
+        pairs.len(),
+        a.bootstrap,
+        t.elapsed().as_secs_f64()
+    );
+    let names: Vec<[String; 2]> =
+        a.pair.chunks_exact(2).map(|p| [p[0].display().to_string(), p[1].display().to_string()]).collect();
+    let mut md = format!(
+        "**Paired differences** (mean over {} pairs of OTHER minus BASE; {:.0} % interval over {} resamples of the frames)\n\n",
+        pairs.len(),
+        100.0 * a.confidence,
+        a.bootstrap
+    );
+    md.push_str(
+        "| group | class | metric | difficulty | AP R40 | interval | excludes 0 |\n|---|---|---|---|---:|---|---|\n",
+    );
+    let mut table = |group: &str, p: &PairedMean| {
+        for r in &p.rows {
+            md.push_str(&format!(
+                "| {group} | {} | {} | {} | {:+.2} | [{:+.2}, {:+.2}] | {} |\n",
+                r.class,
+                r.metric.name(),
+                r.difficulty.name(),
+                r.ap_r40,
+                r.ap_r40_ci.lo,
+                r.ap_r40_ci.hi,
+                if r.ap_r40_ci.excludes(0.0) { "yes" } else { "no" }
+            ));
+        }
+    };
+    table("all", &all);
+    for (g, p) in &by_group {
+        table(g, p);
+    }
+    md.push('\n');
+    let json = serde_json::to_string_pretty(&serde_json::json!({ "pairs": names, "all": all, "groups": by_group }))
+        .context("serialising the paired differences")?;
+    Ok((md, json))
+}
+
 /// Runs the evaluation.
 ///
 /// # Errors
@@ -259,21 +355,7 @@ pub fn run(a: &Args) -> Result<()> {
     if !a.compare.is_empty() && a.bootstrap == 0 {
         bail!("--compare needs --bootstrap N (the paired differences are bootstrap intervals; 1000 is usual)");
     }
-    let compared = a
-        .compare
-        .iter()
-        .map(|dir| {
-            let other = load(dir).with_context(|| format!("--compare {}", dir.display()))?;
-            for w in &other.warnings {
-                eprintln!("warning: --compare {}: {w}", dir.display());
-            }
-            let mut frames = other.frames;
-            for (f, base) in frames.iter_mut().zip(&loaded.frames) {
-                f.groups.clone_from(&base.groups);
-            }
-            Ok(frames)
-        })
-        .collect::<Result<Vec<_>>>()?;
+    let compared = load_others("--compare", &a.compare, &loaded, &load)?;
     let others: Vec<PreparedFrames<'_>> = compared.iter().map(|f| PreparedFrames::new(f, with_2d)).collect();
     let sets: Vec<&PreparedFrames<'_>> = std::iter::once(&prepared).chain(&others).collect();
 
@@ -432,6 +514,15 @@ pub fn run(a: &Args) -> Result<()> {
             let spec = AsrSpec { class: c.name.clone(), iou_3d: 0.7, score_threshold: a.asr_score };
             let r = attack_success_rate(&loaded.frames, &deformed.frames, &spec)?;
             md.push_str(&format!("{}\n\n", r.definition()));
+        }
+    }
+
+    if !a.pair.is_empty() {
+        let (pair_md, json) = pairs_report(a, &loaded, &load, &cfg, with_2d, groups.is_some())?;
+        md.push_str(&pair_md);
+        if let Some(path) = &a.pairs_json {
+            report::write_text(path, &json)?;
+            eprintln!("paired differences JSON: {}", path.display());
         }
     }
 

@@ -667,6 +667,69 @@ pub fn jobs(p: &Profile, src: &Sources, rows: &[Row], seeds: u64) -> Result<Vec<
             });
         }
     }
+    // Each row's difference to the standard row on every test set, paired over frames and averaged over seeds:
+    // the test set's sampling of the difference, which the seeds' spread leaves out.
+    if rows.iter().any(|r| r.id == "standard") {
+        let boot = p.bootstrap.to_string();
+        let kitti_split = s(&data.kitti.join("ImageSets/val.txt"));
+        let crashd_sets = s(&data.crashd.join("ImageSets"));
+        let domains: [(&str, PathBuf, Vec<&str>); 3] = [
+            (
+                "kitti",
+                data.kitti.join("training/label_2"),
+                vec!["--split", &kitti_split, "--difficulties", "easy,moderate,hard"],
+            ),
+            (
+                "crashd",
+                data.crashd.join("training/label_2"),
+                vec!["--no-2d", "--crashd-splits", &crashd_sets, "--difficulties", "visible"],
+            ),
+            (
+                "waymo",
+                data.waymo.join("training/label_0"),
+                vec!["--no-2d", "--transfer", "--iou", "Car=0.5", "--difficulties", "visible"],
+            ),
+        ];
+        for r in rows.iter().filter(|r| r.id != "standard") {
+            let name = format!("paired-{}", r.id);
+            let dir = job_dir(&name);
+            let evals = |id: &str| (0..seeds).map(|k| format!("eval-{id}-s{k}")).collect::<Vec<_>>();
+            let steps = domains
+                .iter()
+                .map(|(domain, gt, extra)| {
+                    let pred =
+                        |id: &str, k: u64| s(&job_dir(&format!("eval-{id}-s{k}")).join(format!("pred_{domain}")));
+                    let mut a = args(&[
+                        "eval",
+                        "--gt",
+                        &s(gt),
+                        "--pred",
+                        &pred("standard", 0),
+                        "--classes",
+                        "Car",
+                        "--metrics",
+                        "3d",
+                        "--bootstrap",
+                        &boot,
+                        "--pairs-json",
+                        &s(&dir.join(format!("{domain}.json"))),
+                        "--quiet",
+                    ]);
+                    a.extend(extra.iter().map(|x| (*x).to_string()));
+                    for k in 0..seeds {
+                        a.extend(["--pair".to_string(), pred("standard", k), pred(r.id, k)]);
+                    }
+                    Step::Vfield { args: a, capture: None }
+                })
+                .collect();
+            jobs.push(Job {
+                name,
+                deps: [data.jobs.clone(), evals("standard"), evals(r.id)].concat(),
+                steps,
+                cost: (p.kitti_frames / 2 + p.crashd_scenes * 2 + p.waymo_frames) as f64 * 0.002 * seeds as f64 + 0.5,
+            });
+        }
+    }
     // Only the jobs something needs: the banks and attacks of rows not asked for are dropped.
     prune(&mut jobs);
     topological(jobs)
@@ -694,6 +757,7 @@ fn topological(mut rest: Vec<Job>) -> Result<Vec<Job>> {
 fn prune(jobs: &mut Vec<Job>) {
     let wanted = |j: &Job| {
         j.name.starts_with("eval-")
+            || j.name.starts_with("paired-")
             || j.name.starts_with("asr-")
             || j.name.starts_with("figure-")
             || j.name.starts_with("train-")
@@ -737,11 +801,38 @@ mod tests {
             }
             assert!(n.contains(&format!("bank-s{seed}")) && n.contains(&format!("fields-s{seed}-1of2")));
         }
+        // Every other row is compared with the standard one, paired over frames, over every seed and test set.
+        assert!(!n.contains(&"paired-standard".to_string()));
+        for r in all.iter().filter(|r| **r != "standard") {
+            let j = js.iter().find(|j| j.name == format!("paired-{r}")).unwrap();
+            for seed in 0..2 {
+                assert!(
+                    j.deps.contains(&format!("eval-{r}-s{seed}")) && j.deps.contains(&format!("eval-standard-s{seed}"))
+                );
+            }
+            assert_eq!(j.steps.len(), 3);
+            for st in &j.steps {
+                let Step::Vfield { args, .. } = st else { panic!("{st:?}") };
+                let pairs: Vec<(&str, &str)> = args
+                    .iter()
+                    .enumerate()
+                    .filter(|(_, a)| *a == "--pair")
+                    .map(|(i, _)| (args[i + 1].as_str(), args[i + 2].as_str()))
+                    .collect();
+                assert_eq!(pairs.len(), 2, "{args:?}");
+                for (seed, (base, other)) in pairs.iter().enumerate() {
+                    assert!(base.contains(&format!("eval-standard-s{seed}/pred_")), "{base}");
+                    assert!(other.contains(&format!("eval-{r}-s{seed}/pred_")), "{other}");
+                }
+            }
+        }
+        // Without the standard row there is nothing to compare with.
+        assert!(!names(&["vfield"], 2, &Sources::default()).iter().any(|j| j.starts_with("paired-")));
         // Training, fields, banks and attacks read the KITTI-like set alone, so another test set retrains nothing;
         // the evaluations need every set, the SN statistics the Waymo-like one too.
         for j in &js {
             let data: Vec<&String> = j.deps.iter().filter(|d| d.starts_with("data-")).collect();
-            let expected: &[&str] = if j.name.starts_with("eval-") {
+            let expected: &[&str] = if j.name.starts_with("eval-") || j.name.starts_with("paired-") {
                 &["data-kitti", "data-crashd", "data-waymo"]
             } else if j.name == "sn-delta" {
                 &["data-kitti", "data-waymo"]

@@ -43,7 +43,15 @@ pub struct Record {
     pub ci: Option<[f64; 2]>,
     /// TP / FP / FN at the class's IoU (CrashD groups).
     pub counts: Option<[u64; 3]>,
+    /// For a difference to the standard row (metric `3d_minus_standard`): the seeds it averages (`seed` is then
+    /// 0), its value the mean over seeds of the row's AP minus the standard row's of the same seed, its interval
+    /// the paired bootstrap over frames.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub over_seeds: Option<u64>,
 }
+
+/// The metric of a record that is a difference to the standard row.
+pub const MINUS_STANDARD: &str = "3d_minus_standard";
 
 /// The columns of Table 1: label, domain, group, metric, IoU, difficulty.
 const COLUMNS: [(&str, &str, &str, &str, f64, &str); 9] = [
@@ -98,6 +106,7 @@ fn eval_records(v: &Value, row: &str, seed: u64, domain: &str, group: &str, boot
                         num_gt: m["num_gt"].as_u64(),
                         ci: intervals.get(&k).copied(),
                         counts: None,
+                        over_seeds: None,
                     }
                 })
                 .collect()
@@ -166,6 +175,7 @@ pub fn collect(root: &Path, plan: &Plan) -> Result<Vec<Record>> {
                     num_gt: None,
                     ci: None,
                     counts: None,
+                    over_seeds: None,
                 });
             }
         }
@@ -188,6 +198,7 @@ pub fn collect(root: &Path, plan: &Plan) -> Result<Vec<Record>> {
                 num_gt: v["found_clean"].as_u64(),
                 ci: None,
                 counts: None,
+                over_seeds: None,
             });
             Ok(())
         };
@@ -201,6 +212,42 @@ pub fn collect(root: &Path, plan: &Plan) -> Result<Vec<Record>> {
         }
         for v in TABLE5 {
             asr(&format!("table5:{v}"), format!("asr-field-{v}-s{seed}"))?;
+        }
+    }
+    // Each row's difference to the standard row, paired over frames and averaged over the seeds.
+    for r in plan.rows.iter().filter(|r| r.id != "standard") {
+        let job = format!("paired-{}", r.id);
+        if !done(&job) {
+            continue;
+        }
+        for domain in ["kitti", "crashd", "waymo"] {
+            let v = read_json(&root.join(job_dir(&job)).join(format!("{domain}.json")))?;
+            let parts: Vec<(String, &Value)> = if domain == "crashd" {
+                v["groups"].as_object().map(|g| g.iter().map(|(k, x)| (k.clone(), x)).collect()).unwrap_or_default()
+            } else {
+                vec![(String::new(), &v["all"])]
+            };
+            for (group, p) in parts {
+                for m in p["rows"].as_array().into_iter().flatten() {
+                    let k = key(m);
+                    out.push(Record {
+                        row: r.id.into(),
+                        seed: 0,
+                        domain: domain.into(),
+                        group: group.clone(),
+                        class: k.0,
+                        metric: MINUS_STANDARD.into(),
+                        iou: f(&m["iou"]),
+                        difficulty: k.2,
+                        ap_r40: f(&m["ap_r40"]),
+                        ap_r11: Some(f(&m["ap_r11"])),
+                        num_gt: m["num_gt"].as_u64(),
+                        ci: Some([f(&m["ap_r40_ci"]["lo"]), f(&m["ap_r40_ci"]["hi"])]),
+                        counts: None,
+                        over_seeds: p["pairs"].as_u64(),
+                    });
+                }
+            }
         }
     }
     Ok(out)
@@ -226,6 +273,20 @@ fn cell<'a>(recs: &'a [Record], row: &str, col: &(&str, &str, &str, &str, f64, &
                 && r.class == "Car"
         })
         .collect()
+}
+
+/// A row's paired difference to the standard row in a column (its `3d` cell's figure), when computed.
+fn paired<'a>(recs: &'a [Record], row: &str, col: &(&str, &str, &str, &str, f64, &str)) -> Option<&'a Record> {
+    recs.iter().find(|r| {
+        r.row == row
+            && r.metric == MINUS_STANDARD
+            && col.3 == "3d"
+            && r.domain == col.1
+            && r.group == col.2
+            && (r.iou - col.4).abs() < 1e-9
+            && r.difficulty == col.5
+            && r.class == "Car"
+    })
 }
 
 /// A cell's mean, spread, interval and text over its seeds (`c`, one record a seed): the seeds' std and mean ± std,
@@ -281,7 +342,7 @@ pub fn markdown(plan: &Plan, recs: &[Record], figures: &[(String, PathBuf)]) -> 
     // folder) reports what it has.
     let evaluated: std::collections::BTreeSet<u64> = recs
         .iter()
-        .filter(|r| r.domain == "kitti" && r.metric != "train_loss" && r.metric != "asr")
+        .filter(|r| r.domain == "kitti" && !["train_loss", "asr", MINUS_STANDARD].contains(&r.metric.as_str()))
         .map(|r| r.seed)
         .collect();
     let seeds = if evaluated.len() as u64 == plan.seeds {
@@ -339,12 +400,16 @@ pub fn markdown(plan: &Plan, recs: &[Record], figures: &[(String, PathBuf)]) -> 
     let spread_note = if plan.seeds > 1 {
         format!(
             "mean ± std over {} seeds; **bold**: differs from the standard row by more than twice the larger of the \
-             two stds; a cell over one seed shows its 95 % bootstrap interval over frames and is not compared",
+             two stds; a cell over one seed shows its 95 % bootstrap interval over frames and is not compared. \
+             †: the 95 % interval over frames of the row's difference to the standard row (paired, averaged over \
+             the seeds; the next table) excludes 0. A difference is more than noise only when it is both: bold \
+             says the training seeds did not make it, † that the draw of the test frames did not",
             evaluated.len()
         )
     } else {
         "one seed: the value with its 95 % bootstrap interval over frames (differences between rows need `--seeds \
-         K`, K >= 2, to be called)"
+         K`, K >= 2, to be called); †: the 95 % interval over frames of the row's paired difference to the \
+         standard row excludes 0"
             .to_string()
     };
     let _ = writeln!(md, "## Table 1 (PointPillars block), ours\n\n{spread_note}.\n");
@@ -378,7 +443,11 @@ pub fn markdown(plan: &Plan, recs: &[Record], figures: &[(String, PathBuf)]) -> 
                 (Some(h), _) => h.text.clone(),
                 (None, _) => "-".to_string(),
             };
-            let _ = write!(md, " {text} |");
+            let dagger = match paired(recs, r.id, c) {
+                Some(Record { ci: Some([lo, hi]), .. }) if *lo > 0.0 || *hi < 0.0 => " †",
+                _ => "",
+            };
+            let _ = write!(md, " {text}{dagger} |");
         }
         md.push('\n');
     }
@@ -388,6 +457,39 @@ pub fn markdown(plan: &Plan, recs: &[Record], figures: &[(String, PathBuf)]) -> 
          it misses after the row's attack: the baselines learned on the val split itself (sample-specific, as the \
          paper's `*`), the fields on the train split.\n"
     );
+    if recs.iter().any(|x| x.metric == MINUS_STANDARD) {
+        let _ = writeln!(
+            md,
+            "## Differences to the standard row, paired over frames\n\nEach row's AP minus the standard row's of the \
+             same seed, averaged over the seeds, and its 95 % interval over {} resamples of each test set's frames \
+             (every detector's predictions resampled with the same draws). The interval is the test set's sampling \
+             of the difference; it leaves out the seeds' spread, which Table 1's bold rule measures. **Bold**: the \
+             interval excludes 0.\n",
+            p.bootstrap
+        );
+        md.push_str("| method |");
+        for c in COLUMNS.iter().filter(|c| c.3 != "asr") {
+            let _ = write!(md, " {} |", c.0);
+        }
+        md.push_str("\n|---|");
+        md.push_str(&"---:|".repeat(COLUMNS.len() - 1));
+        md.push('\n');
+        for r in plan.rows.iter().filter(|r| r.id != "standard") {
+            let _ = write!(md, "| {} |", r.label);
+            for c in COLUMNS.iter().filter(|c| c.3 != "asr") {
+                let text = match paired(recs, r.id, c) {
+                    Some(Record { ap_r40, ci: Some([lo, hi]), .. }) => {
+                        let t = format!("{ap_r40:+.2} [{lo:+.1}, {hi:+.1}]");
+                        if *lo > 0.0 || *hi < 0.0 { format!("**{t}**") } else { t }
+                    }
+                    _ => "-".to_string(),
+                };
+                let _ = write!(md, " {text} |");
+            }
+            md.push('\n');
+        }
+        md.push('\n');
+    }
     let _ = writeln!(md, "## Table 1 (PointPillars block), the paper's: real KITTI, Waymo and CrashD\n");
     header(&mut md);
     for r in &plan.rows {
@@ -563,6 +665,7 @@ mod tests {
             num_gt: None,
             ci: None,
             counts: None,
+            over_seeds: None,
         }
     }
 
@@ -593,6 +696,25 @@ mod tests {
         let other = |seed: u64, ap: f64| Record { row: "vfield".into(), ..moderate(seed, ap) };
         let called = [moderate(0, 60.0), moderate(1, 62.0), moderate(2, 61.0), other(0, 32.0), other(1, 33.0)];
         assert!(markdown(&plan2, &called, &[]).contains("**32.50 ± 0.71**"));
+        // The paired difference over frames: a dagger in Table 1 and its own table, bold where it excludes 0.
+        let diff = |ap: f64, lo: f64, hi: f64| Record {
+            row: "vfield".into(),
+            metric: MINUS_STANDARD.into(),
+            ci: Some([lo, hi]),
+            over_seeds: Some(2),
+            ..moderate(0, ap)
+        };
+        let with = |d: Record| {
+            let mut v = called.to_vec();
+            v.push(d);
+            markdown(&plan2, &v, &[])
+        };
+        let md = with(diff(-28.5, -31.0, -26.0));
+        assert!(md.contains("**32.50 ± 0.71** †") && md.contains("| **-28.50 [-31.0, -26.0]** |"), "{md}");
+        assert!(md.contains("## Differences to the standard row, paired over frames"), "{md}");
+        let md = with(diff(-0.5, -1.5, 0.5));
+        assert!(md.contains("**32.50 ± 0.71** |") && md.contains("| -0.50 [-1.5, +0.5] |"), "{md}");
+        assert!(!markdown(&plan2, &called, &[]).contains("paired over frames"), "no paired job, no table");
         let three = [moderate(0, 60.0), moderate(1, 62.0), moderate(2, 61.0)];
         let md = markdown(&plan, &three, &[]);
         assert!(md.contains("3 seed(s);") && !md.contains("so far") && md.contains("mean ± std over 3 seeds"), "{md}");
