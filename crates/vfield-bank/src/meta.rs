@@ -347,7 +347,7 @@ pub enum MetaProblem {
         name: String,
     },
     /// A slide this build does not know.
-    #[error("unknown slide `{name}` (both, away or toward)")]
+    #[error("unknown slide `{name}` ({})", vfield_geom::Slide::CHOICES)]
     UnknownSlide {
         /// The name.
         name: String,

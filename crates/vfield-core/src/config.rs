@@ -228,7 +228,7 @@ impl Config {
             ))
         })?;
         let slide = Slide::from_name(&f.slide)
-            .ok_or_else(|| invalid(format!("field.slide `{}` (use both, away or toward)", f.slide)))?;
+            .ok_or_else(|| invalid(format!("field.slide `{}` (use {})", f.slide, Slide::CHOICES)))?;
         if !(f.eps.is_finite() && f.eps > 0.0) || f.k == 0 {
             return Err(invalid(format!("field.eps ({}) and field.k ({}) must be positive", f.eps, f.k)));
         }

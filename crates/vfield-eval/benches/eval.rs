@@ -3,7 +3,7 @@
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
 use criterion::{Criterion, criterion_group, criterion_main};
-use vfield_eval::bootstrap::{BootstrapSpec, bootstrap};
+use vfield_eval::bootstrap::{BootstrapSpec, bootstrap, bootstrap_pairs};
 use vfield_eval::synth::kitti_like;
 use vfield_eval::{ClassSpec, Difficulty, EvalConfig, Metric, PreparedFrames, evaluate};
 
@@ -46,6 +46,10 @@ fn bench(c: &mut Criterion) {
     g.bench_function("one_set_1000_resamples", |bn| bn.iter(|| bootstrap(&[&a], None, &cfg, &spec).unwrap()));
     g.bench_function("two_sets_paired_1000_resamples", |bn| {
         bn.iter(|| bootstrap(&[&a, &b], None, &cfg, &spec).unwrap());
+    });
+    // The bench's `paired-ROW` job on one test set: three seeds' (standard, row) pairs, six sets resampled together.
+    g.bench_function("three_pairs_mean_difference_1000_resamples", |bn| {
+        bn.iter(|| bootstrap_pairs(&[(&a, &b), (&b, &a), (&a, &b)], None, &cfg, &spec).unwrap());
     });
     g.finish();
 }

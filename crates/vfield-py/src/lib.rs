@@ -233,7 +233,7 @@ impl PyFieldBank {
     ) -> PyResult<Self> {
         let mut meta = meta_for(groups, variants, eps, t, class_name)?;
         meta.params.slide = vfield_geom::Slide::from_name(slide)
-            .ok_or_else(|| value_err(format!("slide `{slide}` (use both, away or toward)")))?;
+            .ok_or_else(|| value_err(format!("slide `{slide}` (use {})", vfield_geom::Slide::CHOICES)))?;
         let lattice = Lattice::new(&meta.params).map_err(|e| value_err(chain(&e)))?;
         let a = amplitude.unwrap_or(eps);
         if !(a.is_finite() && a >= 0.0 && a <= eps) {

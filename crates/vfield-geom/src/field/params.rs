@@ -116,6 +116,9 @@ impl Slide {
     /// All kinds.
     pub const ALL: [Self; 3] = [Self::Both, Self::Away, Self::Toward];
 
+    /// The names of [`Self::ALL`] for an error message ("both, away or toward").
+    pub const CHOICES: &'static str = "both, away or toward";
+
     /// The name used in configs and bank metadata.
     #[must_use]
     pub fn name(self) -> &'static str {
@@ -271,6 +274,8 @@ mod tests {
             assert_eq!(Slide::from_name(v.name()), Some(v));
         }
         assert_eq!(Slide::from_name("out"), None);
+        let names: Vec<&str> = Slide::ALL.iter().map(|v| v.name()).collect();
+        assert_eq!(Slide::CHOICES, format!("{} or {}", names[..names.len() - 1].join(", "), names[names.len() - 1]));
         assert_eq!(d.slide, Slide::Both);
         assert!(Slide::Away.passes(0.0) && Slide::Toward.passes(0.0));
         assert!(!Slide::Away.passes(-1e-9) && !Slide::Toward.passes(1e-9));

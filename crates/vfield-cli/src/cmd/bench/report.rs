@@ -403,7 +403,8 @@ pub fn markdown(plan: &Plan, recs: &[Record], figures: &[(String, PathBuf)]) -> 
              two stds; a cell over one seed shows its 95 % bootstrap interval over frames and is not compared. \
              †: the 95 % interval over frames of the row's difference to the standard row (paired, averaged over \
              the seeds; the next table) excludes 0. A difference is more than noise only when it is both: bold \
-             says the training seeds did not make it, † that the draw of the test frames did not",
+             says the training seeds did not make it, † that the draw of the test frames did not. Both are per \
+             cell: of twenty cells without a difference, about one carries a † by chance",
             evaluated.len()
         )
     } else {
