@@ -2,10 +2,11 @@
 //! `vfield` binary as subprocesses, so it builds in seconds and never links the heavy crates itself.
 
 use std::path::{Path, PathBuf};
-use std::process::Command;
+use std::process::{Command, Stdio};
 
 use anyhow::{Context, Result, bail};
 
+mod background;
 mod fields;
 mod regress;
 
@@ -99,6 +100,10 @@ fn cargo(root: &Path) -> Command {
 /// vfield-geom alone and rebuilt criterion, proptest and clap with other features than the workspace build.
 const CI_FEATURES: &str = "vfield-detect/wgpu,vfield-geom/rayon,vfield-geom/serde";
 
+/// The test target, in vfield-core and in vfield-detect, that runs burn-wgpu (its tests' names hold `wgpu`, which
+/// the workspace run skips).
+const WGPU_TESTS: &str = "backend_wgpu";
+
 fn ci() -> Result<()> {
     let root = root()?;
     let data = sample_data(&root);
@@ -120,19 +125,68 @@ fn ci() -> Result<()> {
     // nothing is compiled a second time with other features (burn alone takes about 10 minutes on a fresh 2-core
     // machine). Every test picks its device by name (`train::device_by_name`), so burn-flex stays the backend of
     // all tests but the wgpu ones.
-    let mut test = cargo(&root);
-    test.args(["test", "--workspace", "--features", CI_FEATURES]);
-    if let Some(p) = &data {
-        test.env("VFIELD_SAMPLE_DATA", p);
+    let test_cmd = || {
+        let mut c = cargo(&root);
+        c.args(["test", "--workspace", "--features", CI_FEATURES]);
+        if let Some(p) = &data {
+            c.env("VFIELD_SAMPLE_DATA", p);
+        }
+        c
+    };
+    let mut build = test_cmd();
+    build.args(["--no-run", "--message-format=json-render-diagnostics"]).stdout(Stdio::piped());
+    println!("\n==> test build (burn-wgpu and vfield-geom's rayon / serde compiled in): {build:?}");
+    let built = build.output().with_context(|| format!("cannot start {build:?}"))?;
+    if !built.status.success() {
+        bail!("step `test build` failed ({})", built.status);
     }
-    run("tests (burn-wgpu and vfield-geom's rayon / serde compiled in)", &mut test)?;
+    // The wgpu tests compile their shaders on one core for minutes: they run beside the remaining steps
+    // (xtask/src/background.rs), and the workspace run below skips them.
+    let target = std::env::var_os("CARGO_TARGET_DIR").map_or_else(|| root.join("target"), PathBuf::from);
+    let wgpu = background::test_binaries(&String::from_utf8_lossy(&built.stdout), WGPU_TESTS)?;
+    if wgpu.is_empty() {
+        bail!(
+            "cargo built no `{WGPU_TESTS}` test target (vfield-core's and vfield-detect's): the wgpu tests would not run"
+        );
+    }
+    let jobs = wgpu
+        .iter()
+        .map(|t| {
+            let mut c = Command::new(&t.exe);
+            c.current_dir(&t.package_dir).env("CARGO_MANIFEST_DIR", &t.package_dir);
+            if let Some(p) = &data {
+                c.env("VFIELD_SAMPLE_DATA", p);
+            }
+            let pkg = t.package_dir.file_name().map_or_else(|| "?".into(), |n| n.to_string_lossy().into_owned());
+            let log = target.join("ci-logs").join(format!("{WGPU_TESTS}-{pkg}.log"));
+            (format!("{pkg} {WGPU_TESTS} ({})", t.exe.display()), c, log)
+        })
+        .collect();
+    println!("\n==> {WGPU_TESTS} ({} test binaries): started beside the next steps, one after the other", wgpu.len());
+    let wgpu = background::Background::start(jobs);
+    let mut test = test_cmd();
+    test.args(["--", "--skip", "wgpu"]);
+    run("tests (all but the wgpu ones, which run beside)", &mut test)?;
     // The smoke benchmark against its committed expectations, with the `vfield` binary the test step built (a
     // release build would compile burn a second time).
-    let target = std::env::var_os("CARGO_TARGET_DIR").map_or_else(|| root.join("target"), PathBuf::from);
     let debug_vfield = target.join("debug/vfield").to_string_lossy().into_owned();
     println!("\n==> ci-regress (the smoke benchmark against tests/expected/ci_regress.json)");
     regress::ci_regress(&["--vfield".to_string(), debug_vfield])?;
     python_package(&root)?;
+    println!("\n==> {WGPU_TESTS}: waiting for the tests started after the build");
+    let mut failed = Vec::new();
+    for o in wgpu.finish()? {
+        let log = std::fs::read_to_string(&o.log).unwrap_or_else(|e| format!("(cannot read {}: {e})", o.log.display()));
+        println!("--- {} ({:.0} s, log {}):\n{log}", o.label, o.wall.as_secs_f64(), o.log.display());
+        match o.status {
+            Ok(s) if s.success() => {}
+            Ok(s) => failed.push(format!("{} ({s})", o.label)),
+            Err(e) => failed.push(format!("{} (cannot run: {e})", o.label)),
+        }
+    }
+    if !failed.is_empty() {
+        bail!("step `{WGPU_TESTS}` failed: {}", failed.join(", "));
+    }
     println!("\nci: all steps passed");
     Ok(())
 }
