@@ -134,16 +134,19 @@ fn ci() -> Result<()> {
         c
     };
     let mut build = test_cmd();
-    build.args(["--no-run", "--message-format=json-render-diagnostics"]).stdout(Stdio::piped());
-    println!("\n==> test build (burn-wgpu and vfield-geom's rayon / serde compiled in): {build:?}");
-    let built = build.output().with_context(|| format!("cannot start {build:?}"))?;
-    if !built.status.success() {
-        bail!("step `test build` failed ({})", built.status);
-    }
+    build.arg("--no-run");
+    run("test build (burn-wgpu and vfield-geom's rayon / serde compiled in)", &mut build)?;
     // The wgpu tests compile their shaders on one core for minutes: they run beside the remaining steps
-    // (xtask/src/background.rs), and the workspace run below skips them.
+    // (xtask/src/background.rs), and the workspace run below skips them. Cargo names their executables in its JSON
+    // messages, which a second `--no-run` prints at once for the fresh build (the first kept cargo's progress).
+    let mut list = test_cmd();
+    list.args(["--no-run", "--message-format=json-render-diagnostics"]).stdout(Stdio::piped());
+    let listed = list.output().with_context(|| format!("cannot start {list:?}"))?;
+    if !listed.status.success() {
+        bail!("`{list:?}` failed ({})", listed.status);
+    }
     let target = std::env::var_os("CARGO_TARGET_DIR").map_or_else(|| root.join("target"), PathBuf::from);
-    let wgpu = background::test_binaries(&String::from_utf8_lossy(&built.stdout), WGPU_TESTS)?;
+    let wgpu = background::test_binaries(&String::from_utf8_lossy(&listed.stdout), WGPU_TESTS)?;
     if wgpu.is_empty() {
         bail!(
             "cargo built no `{WGPU_TESTS}` test target (vfield-core's and vfield-detect's): the wgpu tests would not run"
