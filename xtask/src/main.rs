@@ -89,6 +89,11 @@ fn run(step: &str, cmd: &mut Command) -> Result<()> {
     Ok(())
 }
 
+/// Cargo's target directory: `CARGO_TARGET_DIR` (`.ci/run`'s cache), else the workspace's `target/`.
+fn target_dir(root: &Path) -> PathBuf {
+    std::env::var_os("CARGO_TARGET_DIR").map_or_else(|| root.join("target"), PathBuf::from)
+}
+
 fn cargo(root: &Path) -> Command {
     let mut c = Command::new(std::env::var_os("CARGO").unwrap_or_else(|| "cargo".into()));
     c.current_dir(root);
@@ -145,7 +150,7 @@ fn ci() -> Result<()> {
     if !listed.status.success() {
         bail!("`{list:?}` failed ({})", listed.status);
     }
-    let target = std::env::var_os("CARGO_TARGET_DIR").map_or_else(|| root.join("target"), PathBuf::from);
+    let target = target_dir(&root);
     let wgpu = background::test_binaries(&String::from_utf8_lossy(&listed.stdout), WGPU_TESTS)?;
     if wgpu.is_empty() {
         bail!(
@@ -200,8 +205,7 @@ fn ci() -> Result<()> {
 fn python_package(root: &Path) -> Result<()> {
     let manifest = root.join("crates/vfield-py/Cargo.toml");
     let manifest = manifest.to_str().context("the repository path is not UTF-8")?;
-    let target =
-        std::env::var_os("CARGO_TARGET_DIR").map_or_else(|| root.join("target"), PathBuf::from).join("vfield-py");
+    let target = target_dir(root).join("vfield-py");
     run("format (vfield-py)", cargo(root).args(["fmt", "--manifest-path", manifest, "--check"]))?;
     run(
         "clippy (vfield-py)",
@@ -239,7 +243,7 @@ impl Vfield {
 
     pub(crate) fn build(root: &Path) -> Result<Self> {
         run("build the vfield binary", cargo(root).args(["build", "--release", "-q", "-p", "vfield-cli"]))?;
-        let target = std::env::var_os("CARGO_TARGET_DIR").map_or_else(|| root.join("target"), PathBuf::from);
+        let target = target_dir(root);
         Ok(Self { root: root.to_path_buf(), bin: target.join("release/vfield") })
     }
 

@@ -93,6 +93,39 @@ pub(super) fn data_jobs(p: &Profile, src: &Sources, jobs: &mut Vec<Job>) -> Data
     Data { kitti, crashd, waymo, jobs: names, kitti_jobs, waymo_jobs, crashd_jobs }
 }
 
+/// One test set of the table as `vfield eval` scores it: its name in a job's files (`pred_NAME`, `NAME.json`),
+/// its labels, and the flags of its protocol (KITTI's val split; CrashD's groups without 2D boxes; Waymo's
+/// transfer at IoU 0.5), which every evaluation of the set passes before its own.
+#[derive(Debug, Clone, PartialEq)]
+pub struct TestSet {
+    pub domain: &'static str,
+    pub gt: PathBuf,
+    pub protocol: Vec<String>,
+}
+
+impl Data {
+    /// The three test sets, in the table's order: KITTI(-like) val, CrashD(-like), Waymo(-like).
+    pub fn test_sets(&self) -> [TestSet; 3] {
+        [
+            TestSet {
+                domain: "kitti",
+                gt: self.kitti.join("training/label_2"),
+                protocol: args(&["--split", &s(&self.kitti.join("ImageSets/val.txt"))]),
+            },
+            TestSet {
+                domain: "crashd",
+                gt: self.crashd.join("training/label_2"),
+                protocol: args(&["--no-2d", "--crashd-splits", &s(&self.crashd.join("ImageSets"))]),
+            },
+            TestSet {
+                domain: "waymo",
+                gt: self.waymo.join("training/label_0"),
+                protocol: args(&["--no-2d", "--transfer", "--iou", "Car=0.5"]),
+            },
+        ]
+    }
+}
+
 /// The simulator's renderer version of a dataset kind (`kitti`, `crashd`, `waymo`): what a data job's fingerprint
 /// and the report's sources name.
 pub fn renderer_version(kind: &str) -> u32 {

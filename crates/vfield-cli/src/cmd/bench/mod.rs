@@ -10,6 +10,7 @@ use serde::{Deserialize, Serialize};
 
 pub mod data;
 pub mod graph;
+mod paired;
 pub mod plan;
 pub mod report;
 

@@ -8,7 +8,8 @@ use anyhow::{Context, Result, bail};
 use serde::{Deserialize, Serialize};
 use vfield_detect::config::{AugmentStep, Config};
 
-use super::data::data_jobs;
+use super::data::{TestSet, data_jobs};
+use super::paired::paired_jobs;
 
 /// The sizes of one benchmark run.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -540,26 +541,26 @@ pub fn jobs(p: &Profile, src: &Sources, rows: &[Row], seeds: u64) -> Result<Vec<
                 }
                 Step::Vfield { args: a, capture: None }
             };
-            let eval = |gt: PathBuf, pred: &str, extra: &[&str], json: &str| {
+            let eval = |t: &TestSet, extra: &[&str]| {
                 let mut a = args(&[
                     "eval",
                     "--gt",
-                    &s(&gt),
+                    &s(&t.gt),
                     "--pred",
-                    &s(&dir.join(pred)),
+                    &s(&dir.join(format!("pred_{}", t.domain))),
                     "--classes",
                     "Car",
                     "--bootstrap",
                     &boot,
                     "--json",
-                    &s(&dir.join(json)),
+                    &s(&dir.join(format!("{}.json", t.domain))),
                     "--quiet",
                 ]);
+                a.extend(t.protocol.iter().cloned());
                 a.extend(extra.iter().map(|x| (*x).to_string()));
                 Step::Vfield { args: a, capture: None }
             };
-            let kitti_split = data.kitti.join("ImageSets/val.txt");
-            let crashd_sets = data.crashd.join("ImageSets");
+            let [kitti, crashd, waymo] = data.test_sets();
             let groups_json = s(&dir.join("crashd_groups.json"));
             let plots = s(&dir.join("pr"));
             jobs.push(Job {
@@ -572,26 +573,11 @@ pub fn jobs(p: &Profile, src: &Sources, rows: &[Row], seeds: u64) -> Result<Vec<
                 .concat(),
                 steps: vec![
                     predict(&run, &data.kitti, "val", "pred_kitti", false),
-                    eval(
-                        data.kitti.join("training/label_2"),
-                        "pred_kitti",
-                        &["--split", &s(&kitti_split), "--plots", &plots],
-                        "kitti.json",
-                    ),
+                    eval(&kitti, &["--plots", &plots]),
                     predict(&crashd_run, &data.crashd, "", "pred_crashd", false),
-                    eval(
-                        data.crashd.join("training/label_2"),
-                        "pred_crashd",
-                        &["--no-2d", "--crashd-splits", &s(&crashd_sets), "--groups-json", &groups_json],
-                        "crashd.json",
-                    ),
+                    eval(&crashd, &["--groups-json", &groups_json]),
                     predict(&run, &data.waymo, "", "pred_waymo", true),
-                    eval(
-                        data.waymo.join("training/label_0"),
-                        "pred_waymo",
-                        &["--no-2d", "--transfer", "--iou", "Car=0.5"],
-                        "waymo.json",
-                    ),
+                    eval(&waymo, &[]),
                 ],
                 cost: (p.kitti_frames / 2 + p.crashd_scenes * 2 + p.waymo_frames) as f64 * 0.02 + 2.0,
             });
@@ -667,69 +653,8 @@ pub fn jobs(p: &Profile, src: &Sources, rows: &[Row], seeds: u64) -> Result<Vec<
             });
         }
     }
-    // Each row's difference to the standard row on every test set, paired over frames and averaged over seeds:
-    // the test set's sampling of the difference, which the seeds' spread leaves out.
-    if rows.iter().any(|r| r.id == "standard") {
-        let boot = p.bootstrap.to_string();
-        let kitti_split = s(&data.kitti.join("ImageSets/val.txt"));
-        let crashd_sets = s(&data.crashd.join("ImageSets"));
-        let domains: [(&str, PathBuf, Vec<&str>); 3] = [
-            (
-                "kitti",
-                data.kitti.join("training/label_2"),
-                vec!["--split", &kitti_split, "--difficulties", "easy,moderate,hard"],
-            ),
-            (
-                "crashd",
-                data.crashd.join("training/label_2"),
-                vec!["--no-2d", "--crashd-splits", &crashd_sets, "--difficulties", "visible"],
-            ),
-            (
-                "waymo",
-                data.waymo.join("training/label_0"),
-                vec!["--no-2d", "--transfer", "--iou", "Car=0.5", "--difficulties", "visible"],
-            ),
-        ];
-        for r in rows.iter().filter(|r| r.id != "standard") {
-            let name = format!("paired-{}", r.id);
-            let dir = job_dir(&name);
-            let evals = |id: &str| (0..seeds).map(|k| format!("eval-{id}-s{k}")).collect::<Vec<_>>();
-            let steps = domains
-                .iter()
-                .map(|(domain, gt, extra)| {
-                    let pred =
-                        |id: &str, k: u64| s(&job_dir(&format!("eval-{id}-s{k}")).join(format!("pred_{domain}")));
-                    let mut a = args(&[
-                        "eval",
-                        "--gt",
-                        &s(gt),
-                        "--pred",
-                        &pred("standard", 0),
-                        "--classes",
-                        "Car",
-                        "--metrics",
-                        "3d",
-                        "--bootstrap",
-                        &boot,
-                        "--pairs-json",
-                        &s(&dir.join(format!("{domain}.json"))),
-                        "--quiet",
-                    ]);
-                    a.extend(extra.iter().map(|x| (*x).to_string()));
-                    for k in 0..seeds {
-                        a.extend(["--pair".to_string(), pred("standard", k), pred(r.id, k)]);
-                    }
-                    Step::Vfield { args: a, capture: None }
-                })
-                .collect();
-            jobs.push(Job {
-                name,
-                deps: [data.jobs.clone(), evals("standard"), evals(r.id)].concat(),
-                steps,
-                cost: (p.kitti_frames / 2 + p.crashd_scenes * 2 + p.waymo_frames) as f64 * 0.002 * seeds as f64 + 0.5,
-            });
-        }
-    }
+    // Each row's difference to the standard row on every test set, paired over frames and averaged over seeds.
+    jobs.extend(paired_jobs(p, &data, rows, seeds));
     // Only the jobs something needs: the banks and attacks of rows not asked for are dropped.
     prune(&mut jobs);
     topological(jobs)
