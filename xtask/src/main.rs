@@ -22,7 +22,8 @@ tasks:
             writes report.md, metrics.json and figures/ into --out (default target/bench-kitti/PROFILE). A job
             graph: a rerun continues a killed run. Options as `vfield bench kitti --help`: --profile smoke|default|
             paper, --seeds K, --rows A,B, --jobs N, --shard i/K, --kitti / --waymo / --crashd DIR (real data).
-            `cargo xtask bench-kitti report DIR` merges what the shards of a run wrote
+            Where the profile (paper) or --device runs on wgpu, vfield is built with burn-wgpu's kernel fusion
+            (feature wgpu-fusion). `cargo xtask bench-kitti report DIR` merges what the shards of a run wrote
   ci-regress
             the smoke benchmark compared with the committed expected metrics (tests/expected/ci_regress.json);
             fails with a table of what moved. --update rewrites the expectations from --seeds K runs (default 3),
@@ -242,7 +243,17 @@ impl Vfield {
     }
 
     pub(crate) fn build(root: &Path) -> Result<Self> {
-        run("build the vfield binary", cargo(root).args(["build", "--release", "-q", "-p", "vfield-cli"]))?;
+        Self::build_with(root, None)
+    }
+
+    /// With vfield-cli's cargo `features` (`wgpu-fusion` for a run on a GPU).
+    pub(crate) fn build_with(root: &Path, features: Option<&str>) -> Result<Self> {
+        let mut build = cargo(root);
+        build.args(["build", "--release", "-q", "-p", "vfield-cli"]);
+        if let Some(f) = features {
+            build.args(["--features", f]);
+        }
+        run("build the vfield binary", &mut build)?;
         let target = target_dir(root);
         Ok(Self { root: root.to_path_buf(), bin: target.join("release/vfield") })
     }
@@ -290,25 +301,50 @@ impl Vfield {
 
 /// `cargo xtask bench-kitti [ARGS]`: `vfield bench kitti ARGS` with the release binary (`report DIR`: `vfield bench
 /// report DIR`), the run folder defaulting to `target/bench-kitti/PROFILE`.
+/// The value of option `name` in `args` (`--name VALUE` or `--name=VALUE`; the last one given).
+fn option_value<'a>(args: &'a [String], name: &str) -> Option<&'a str> {
+    let mut found = None;
+    let mut it = args.iter();
+    while let Some(a) = it.next() {
+        if a == name {
+            found = it.next().map(String::as_str);
+        } else if let Some(v) = a.strip_prefix(name).and_then(|rest| rest.strip_prefix('=')) {
+            found = Some(v);
+        }
+    }
+    found
+}
+
+/// The vfield-cli features a `vfield bench kitti` run with these arguments needs: its backend is `--device`, or
+/// else its profile's (`paper`: wgpu). On wgpu burn's kernel fusion and autotune come with it (`wgpu-fusion`).
+fn bench_features(extra: &[String]) -> Option<&'static str> {
+    let device = option_value(extra, "--device").unwrap_or(match option_value(extra, "--profile") {
+        Some("paper") => "wgpu",
+        _ => "flex",
+    });
+    match device {
+        "wgpu" => Some("wgpu-fusion"),
+        "cpu" => Some("cpu"),
+        _ => None,
+    }
+}
+
 fn bench_kitti(extra: &[String]) -> Result<()> {
     let root = root()?;
-    let vf = Vfield::build(&root)?;
     let mut args: Vec<String> = vec!["bench".into()];
-    if extra.first().map(String::as_str) == Some("report") {
+    let vf = if extra.first().map(String::as_str) == Some("report") {
         args.extend(extra.iter().cloned());
+        Vfield::build(&root)?
     } else {
         args.push("kitti".into());
         args.extend(extra.iter().cloned());
-        if !extra.iter().any(|a| a == "--out") {
-            let profile = extra
-                .iter()
-                .position(|a| a == "--profile")
-                .and_then(|i| extra.get(i + 1))
-                .map_or("default", String::as_str);
+        if option_value(extra, "--out").is_none() {
+            let profile = option_value(extra, "--profile").unwrap_or("default");
             args.push("--out".into());
             args.push(root.join("target/bench-kitti").join(profile).to_string_lossy().into_owned());
         }
-    }
+        Vfield::build_with(&root, bench_features(extra))?
+    };
     let refs: Vec<&str> = args.iter().map(String::as_str).collect();
     vf.run("bench-kitti", &refs)
 }
@@ -451,5 +487,20 @@ mod tests {
         assert_eq!(elsewhere, PathBuf::from("/elsewhere/clone"));
         let built = root_of(None).unwrap();
         assert_eq!(built, Path::new(env!("CARGO_MANIFEST_DIR")).parent().unwrap());
+    }
+
+    #[test]
+    fn a_bench_on_the_gpu_backend_builds_vfield_with_kernel_fusion() {
+        let args = |a: &[&str]| a.iter().map(|s| (*s).to_string()).collect::<Vec<_>>();
+        assert_eq!(bench_features(&args(&[])), None);
+        assert_eq!(bench_features(&args(&["--seeds", "3", "--profile", "smoke"])), None);
+        assert_eq!(bench_features(&args(&["--profile", "paper"])), Some("wgpu-fusion"));
+        assert_eq!(bench_features(&args(&["--profile=paper", "--jobs", "2"])), Some("wgpu-fusion"));
+        assert_eq!(bench_features(&args(&["--profile", "paper", "--device", "flex"])), None);
+        assert_eq!(bench_features(&args(&["--device=wgpu"])), Some("wgpu-fusion"));
+        assert_eq!(bench_features(&args(&["--profile", "smoke", "--device", "cpu"])), Some("cpu"));
+        assert_eq!(option_value(&args(&["--out", "a", "--out=b"]), "--out"), Some("b"));
+        assert_eq!(option_value(&args(&["--outer", "a"]), "--out"), None);
+        assert_eq!(option_value(&args(&["--out"]), "--out"), None);
     }
 }

@@ -128,6 +128,29 @@ fn absolute(p: &Option<PathBuf>) -> Result<Option<PathBuf>> {
     p.as_ref().map(|p| std::fs::canonicalize(p).with_context(|| format!("{}: no such folder", p.display()))).transpose()
 }
 
+/// Refuses a benchmark whose backend this `vfield` was built without, before any job runs: the data jobs would
+/// run, and the first training fail.
+fn compiled_in(profile: &Profile, available: &[&str]) -> Result<()> {
+    let device = profile.device.as_str();
+    if available.contains(&device) {
+        return Ok(());
+    }
+    let feature = match device {
+        "wgpu" => {
+            " (on a GPU machine `wgpu-fusion`: `cargo build --release -p vfield-cli --features wgpu-fusion`; \
+                   `cargo xtask bench-kitti` builds it so when the profile or --device asks for wgpu)"
+        }
+        "cpu" => " (`--features cpu`)",
+        _ => "",
+    };
+    bail!(
+        "the {} profile runs every step on `{device}`, which this vfield was not built with (it has: {}); build \
+         it with that backend{feature} or give --device",
+        profile.name,
+        available.join(", ")
+    )
+}
+
 pub fn run(a: &Args) -> Result<()> {
     match &a.command {
         BenchCommand::Kitti(k) => kitti(k),
@@ -176,6 +199,7 @@ fn kitti(a: &KittiArgs) -> Result<()> {
         }
         return Ok(());
     }
+    compiled_in(&plan.profile, &vfield_detect::run::device::available())?;
     std::fs::create_dir_all(&a.out).with_context(|| format!("creating {}", a.out.display()))?;
     let root = std::fs::canonicalize(&a.out).with_context(|| format!("resolving {}", a.out.display()))?;
     // Every shard of a run folder must run the same benchmark: the profile, seeds and sources are fixed by the
@@ -243,5 +267,25 @@ mod row_order_tests {
         assert_eq!(canonical_rows(given), ["no-augm", "standard", "l2", "removal", "vfield-sn"]);
         let unknown = ["vfield", "nonsense"].map(String::from).to_vec();
         assert_eq!(canonical_rows(unknown), ["nonsense", "vfield"]);
+    }
+}
+
+#[cfg(test)]
+mod device_tests {
+    use super::{Profile, compiled_in};
+
+    #[test]
+    fn a_profile_whose_backend_is_not_built_in_is_refused_with_the_feature_to_build() {
+        let paper = Profile::named("paper").expect("paper profile");
+        let err = compiled_in(&paper, &["flex"]).expect_err("paper on a flex-only build").to_string();
+        assert!(err.contains("paper profile") && err.contains("`wgpu`") && err.contains("it has: flex"), "{err}");
+        assert!(err.contains("--features wgpu-fusion"), "{err}");
+        compiled_in(&paper, &["flex", "wgpu"]).expect("paper where wgpu is built in");
+        let default = Profile::named("default").expect("default profile");
+        compiled_in(&default, &["flex"]).expect("the default profile runs on flex");
+        let mut tpu = default;
+        tpu.device = "tpu".into();
+        let err = compiled_in(&tpu, &["flex", "wgpu"]).expect_err("an unknown backend").to_string();
+        assert!(err.contains("`tpu`") && err.contains("it has: flex, wgpu"), "{err}");
     }
 }
