@@ -1,6 +1,6 @@
-//! CI's burn-wgpu tests, run beside the other steps. On Mesa's software Vulkan driver they spend minutes compiling
-//! shaders on one core (the first run on a fresh machine: about 4 minutes for vfield-core's field step and 3 for
-//! vfield-detect's, one after the other; 35 s warm), while `cargo test` runs its test binaries one at a time. So
+//! CI's burn-wgpu tests, run beside the other steps. On Mesa's software Vulkan driver they compile shaders on one
+//! core (on a fresh machine about 20 s each; 4 and 3 minutes while burn-wgpu had kernel fusion and autotune, which
+//! CI's build no longer has), while `cargo test` runs its test binaries one at a time. So
 //! `cargo xtask ci` builds every test once, starts the wgpu test binaries one after the other on a thread of their
 //! own, runs the rest of the suite, ci-regress and the Python package meanwhile, and waits for them at the end. A
 //! step that fails kills the one still running (`Drop`), so no test outlives the task.

@@ -142,8 +142,8 @@ fn ci() -> Result<()> {
     let mut build = test_cmd();
     build.arg("--no-run");
     run("test build (burn-wgpu and vfield-geom's rayon / serde compiled in)", &mut build)?;
-    // The wgpu tests compile their shaders on one core for minutes: they run beside the remaining steps
-    // (xtask/src/background.rs), and the workspace run below skips them. Cargo names their executables in its JSON
+    // The wgpu tests compile their shaders on one core (seconds now, minutes with fusion): they run beside the
+    // remaining steps (xtask/src/background.rs), and the workspace run below skips them. Cargo names their executables in its JSON
     // messages, which a second `--no-run` prints at once for the fresh build (the first kept cargo's progress).
     let mut list = test_cmd();
     list.args(["--no-run", "--message-format=json-render-diagnostics"]).stdout(Stdio::piped());
