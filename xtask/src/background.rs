@@ -23,6 +23,13 @@ pub(crate) struct TestBinary {
     pub exe: PathBuf,
 }
 
+/// The test names a libtest binary lists (`BIN --list --format terse`: one `NAME: test` line each; benches left
+/// out). The workspace run skips exactly these names (`--exact --skip`): a substring `--skip wgpu` also skipped,
+/// silently, any other test whose name held `wgpu`.
+pub(crate) fn listed_tests(listing: &str) -> Vec<String> {
+    listing.lines().filter_map(|l| l.strip_suffix(": test")).map(str::to_owned).collect()
+}
+
 /// The executables of the test targets named `target` among cargo's `--message-format=json` messages (one JSON
 /// object a line; other lines are ignored).
 pub(crate) fn test_binaries(messages: &str, target: &str) -> Result<Vec<TestBinary>> {
@@ -152,6 +159,13 @@ mod tests {
         let broken =
             r#"{"reason":"compiler-artifact","target":{"name":"backend_wgpu","kind":["test"]},"executable":null}"#;
         assert!(test_binaries(broken, "backend_wgpu").unwrap_err().to_string().contains("no executable"));
+    }
+
+    #[test]
+    fn lists_the_test_names_of_a_terse_listing() {
+        let listing = "one_field_step_on_wgpu_equals_flex: test\nmodule::slow_case: test\nbig: bench\n\n";
+        assert_eq!(listed_tests(listing), ["one_field_step_on_wgpu_equals_flex", "module::slow_case"]);
+        assert!(listed_tests("").is_empty());
     }
 
     #[test]

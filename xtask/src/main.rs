@@ -143,8 +143,9 @@ fn ci() -> Result<()> {
     build.arg("--no-run");
     run("test build (burn-wgpu and vfield-geom's rayon / serde compiled in)", &mut build)?;
     // The wgpu tests compile their shaders on one core (seconds now, minutes with fusion): they run beside the
-    // remaining steps (xtask/src/background.rs), and the workspace run below skips them. Cargo names their executables in its JSON
-    // messages, which a second `--no-run` prints at once for the fresh build (the first kept cargo's progress).
+    // remaining steps (xtask/src/background.rs), and the workspace run below skips exactly their names. Cargo names
+    // their executables in its JSON messages, which a second `--no-run` prints at once for the fresh build (the
+    // first kept cargo's progress).
     let mut list = test_cmd();
     list.args(["--no-run", "--message-format=json-render-diagnostics"]).stdout(Stdio::piped());
     let listed = list.output().with_context(|| format!("cannot start {list:?}"))?;
@@ -157,6 +158,22 @@ fn ci() -> Result<()> {
         bail!(
             "cargo built no `{WGPU_TESTS}` test target (vfield-core's and vfield-detect's): the wgpu tests would not run"
         );
+    }
+    let mut beside = Vec::new();
+    for t in &wgpu {
+        let out = Command::new(&t.exe)
+            .args(["--list", "--format", "terse"])
+            .current_dir(&t.package_dir)
+            .output()
+            .with_context(|| format!("cannot list the tests of {}", t.exe.display()))?;
+        if !out.status.success() {
+            bail!("`{} --list` failed ({})", t.exe.display(), out.status);
+        }
+        let names = background::listed_tests(&String::from_utf8_lossy(&out.stdout));
+        if names.is_empty() {
+            bail!("{} lists no tests: the wgpu tests would not run", t.exe.display());
+        }
+        beside.extend(names);
     }
     let jobs = wgpu
         .iter()
@@ -174,7 +191,10 @@ fn ci() -> Result<()> {
     println!("\n==> {WGPU_TESTS} ({} test binaries): started beside the next steps, one after the other", wgpu.len());
     let wgpu = background::Background::start(jobs);
     let mut test = test_cmd();
-    test.args(["--", "--skip", "wgpu"]);
+    test.args(["--", "--exact"]);
+    for name in &beside {
+        test.args(["--skip", name]);
+    }
     run("tests (all but the wgpu ones, which run beside)", &mut test)?;
     // The smoke benchmark against its committed expectations, with the `vfield` binary the test step built (a
     // release build would compile burn a second time).
