@@ -319,8 +319,6 @@ impl Vfield {
     }
 }
 
-/// `cargo xtask bench-kitti [ARGS]`: `vfield bench kitti ARGS` with the release binary (`report DIR`: `vfield bench
-/// report DIR`), the run folder defaulting to `target/bench-kitti/PROFILE`.
 /// The value of option `name` in `args` (`--name VALUE` or `--name=VALUE`; the last one given).
 fn option_value<'a>(args: &'a [String], name: &str) -> Option<&'a str> {
     let mut found = None;
@@ -349,6 +347,8 @@ fn bench_features(extra: &[String]) -> Option<&'static str> {
     }
 }
 
+/// `cargo xtask bench-kitti [ARGS]`: `vfield bench kitti ARGS` with the release binary (`report DIR`: `vfield bench
+/// report DIR`), the run folder defaulting to `target/bench-kitti/PROFILE`.
 fn bench_kitti(extra: &[String]) -> Result<()> {
     let root = root()?;
     let mut args: Vec<String> = vec!["bench".into()];
