@@ -346,7 +346,7 @@ pub fn markdown(plan: &Plan, recs: &[Record], figures: &[(String, PathBuf)]) -> 
         .map(|r| r.seed)
         .collect();
     let seeds = if evaluated.len() as u64 == plan.seeds {
-        format!("{} seed(s)", plan.seeds)
+        seed_count(plan.seeds)
     } else {
         format!(
             "**{} of the run's {} seeds evaluated so far** (seeds {:?}; a cell is over the seeds it has)",
@@ -397,21 +397,27 @@ pub fn markdown(plan: &Plan, recs: &[Record], figures: &[(String, PathBuf)]) -> 
         let _ = writeln!(md, "- {column}: {} ({rule})", source(given, sim));
     }
     md.push('\n');
-    let spread_note = if plan.seeds > 1 {
+    // A run of several seeds with one evaluated so far has no spread yet: it reads like a one-seed run.
+    let spread_note = if evaluated.len() > 1 {
         format!(
-            "mean ± std over {} seeds; **bold**: differs from the standard row by more than twice the larger of the \
+            "mean ± std over {}; **bold**: differs from the standard row by more than twice the larger of the \
              two stds; a cell over one seed shows its 95 % bootstrap interval over frames and is not compared. \
              †: the 95 % interval over frames of the row's difference to the standard row (paired, averaged over \
              the seeds; the next table) excludes 0. A difference is more than noise only when it is both: bold \
              says the training seeds did not make it, † that the draw of the test frames did not. Both are per \
              cell: of twenty cells without a difference, about one carries a † by chance",
-            evaluated.len()
+            seed_count(evaluated.len() as u64)
         )
     } else {
-        "one seed: the value with its 95 % bootstrap interval over frames (differences between rows need `--seeds \
-         K`, K >= 2, to be called); †: the 95 % interval over frames of the row's paired difference to the \
-         standard row excludes 0"
-            .to_string()
+        let more = if plan.seeds > 1 {
+            "not compared with other rows until a second seed is evaluated"
+        } else {
+            "differences between rows need `--seeds K`, K >= 2, to be called"
+        };
+        format!(
+            "one seed: the value with its 95 % bootstrap interval over frames ({more}); \
+             †: the 95 % interval over frames of the row's paired difference to the standard row excludes 0"
+        )
     };
     let _ = writeln!(md, "## Table 1 (PointPillars block), ours\n\n{spread_note}.\n");
     let header = |md: &mut String| {
@@ -583,6 +589,11 @@ pub fn markdown(plan: &Plan, recs: &[Record], figures: &[(String, PathBuf)]) -> 
     md
 }
 
+/// "1 seed", "3 seeds".
+fn seed_count(n: u64) -> String {
+    if n == 1 { "1 seed".to_string() } else { format!("{n} seeds") }
+}
+
 /// The out-of-domain AP per row with error bars (std over seeds, or the bootstrap interval for one seed).
 fn ood_figure(plan: &Plan, recs: &[Record], path: &Path) -> Result<()> {
     let cols: Vec<_> = COLUMNS.iter().filter(|c| c.3 != "asr").collect();
@@ -598,7 +609,7 @@ fn ood_figure(plan: &Plan, recs: &[Record], path: &Path) -> Result<()> {
                 .collect()
         })
         .collect();
-    let title = format!("Car 3D AP R40 per row and set ({} profile, {} seed(s))", plan.profile.name, plan.seeds);
+    let title = format!("Car 3D AP R40 per row and set ({} profile, {})", plan.profile.name, seed_count(plan.seeds));
     let img = vfield_viz::bar_figure(&title, "AP R40 (%)", &groups, &series, &bars, 1280, 520)?;
     img.save_png(path)?;
     Ok(())
@@ -718,6 +729,10 @@ mod tests {
         assert!(!markdown(&plan2, &called, &[]).contains("paired over frames"), "no paired job, no table");
         let three = [moderate(0, 60.0), moderate(1, 62.0), moderate(2, 61.0)];
         let md = markdown(&plan, &three, &[]);
-        assert!(md.contains("3 seed(s);") && !md.contains("so far") && md.contains("mean ± std over 3 seeds"), "{md}");
+        assert!(md.contains("3 seeds;") && !md.contains("so far") && md.contains("mean ± std over 3 seeds"), "{md}");
+        // One seed of three evaluated: no spread yet, so no "mean ± std over 1 seeds".
+        let md = markdown(&plan, &[moderate(0, 60.0)], &[]);
+        assert!(md.contains("1 of the run's 3 seeds evaluated so far** (seeds {0}"), "{md}");
+        assert!(!md.contains("mean ± std") && md.contains("until a second seed is evaluated"), "{md}");
     }
 }
