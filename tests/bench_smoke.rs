@@ -3,7 +3,8 @@
 //! lost machine) continues where it stopped and ends with the same metrics as an uninterrupted run; two shards
 //! running side by side on one folder (one by `--shard`, one by a Slurm array task's environment), merged by
 //! `vfield bench report`, give the same metrics again; and two whole runs at once on one folder share the jobs out
-//! through their locks, each job run once, with the same metrics.
+//! through their locks, each job run once, with the same metrics. A new folder with a larger CrashD-like set
+//! takes a finished run's jobs (`--reuse`) and runs only what reads that set.
 //!
 //! A workspace-level test (the top-level `tests/` folder), built as a test of vfield-cli so that it runs the
 //! `vfield` binary cargo built for it.
@@ -100,6 +101,39 @@ fn smoke_benchmark_resumes_after_kill_9_shards_merge_and_two_runs_share_a_folder
     // A rerun does nothing.
     let again = ok(bench(&clean, &[]));
     assert!(again.contains("0 jobs run"), "{again}");
+
+    // 1b. A larger CrashD-like set for the finished run: a new folder takes the run's done jobs (`--reuse`); only
+    // what reads the CrashD-like set runs again (its data, the evaluations, the paired differences, the SN row's
+    // training against it). The detectors are the same, so every KITTI-like and Waymo-like number is too.
+    let larger = tmp.path().join("larger");
+    let text = ok(bench(&larger, &["--crashd-scenes", "6", "--reuse", clean.to_str().unwrap()]));
+    let taken: usize = text
+        .lines()
+        .find_map(|l| l.strip_suffix(&format!(" done jobs taken from {}", clean.display())))
+        .and_then(|n| n.parse().ok())
+        .unwrap_or_else(|| panic!("no jobs taken:\n{text}"));
+    let ran = jobs_run(&text);
+    assert_eq!(taken + ran, jobs_run(&log), "{text}");
+    let inode = |dir: &Path, job: &str| {
+        use std::os::unix::fs::MetadataExt;
+        std::fs::metadata(dir.join("jobs").join(job).join("done.json")).unwrap().ino()
+    };
+    for job in ["data-kitti", "train-standard-s0", "train-vfield-s0", "bank-s0", "train-sn-s0", "asr-l2-s0"] {
+        assert_eq!(inode(&larger, job), inode(&clean, job), "{job} ran again");
+    }
+    for job in ["data-crashd", "eval-standard-s0", "eval-vfield-s0", "train-sn-crashd-s0", "paired-vfield"] {
+        assert_ne!(inode(&larger, job), inode(&clean, job), "{job} was taken though it reads the CrashD-like set");
+    }
+    let pick = |m: &serde_json::Value, crashd: bool| -> Vec<serde_json::Value> {
+        let recs = m.as_array().unwrap().iter();
+        recs.filter(|r| (r["domain"] == "crashd") == crashd && r["metric"] != "train_loss").cloned().collect()
+    };
+    let bigger = metrics(&larger);
+    assert_eq!(pick(&bigger, false), pick(&reference, false), "the same detectors scored otherwise in domain");
+    assert_ne!(pick(&bigger, true), pick(&reference, true), "the larger CrashD-like set scored the same");
+    let report = std::fs::read_to_string(larger.join("report.md")).unwrap();
+    assert!(report.contains("vfield sim crashd --frames 6 "), "the report does not name the set's size");
+    assert_eq!(metrics(&clean), reference, "the reused folder changed");
 
     // 2. Killed with kill -9 (the process group: the benchmark and the step it runs) once some jobs are done.
     let killed = tmp.path().join("killed");

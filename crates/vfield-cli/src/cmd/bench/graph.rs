@@ -391,10 +391,11 @@ fn last_lines(path: &Path, n: usize) -> String {
 }
 
 #[cfg(test)]
-mod tests {
+pub(crate) mod tests {
     use super::*;
 
-    fn job(name: &str, deps: &[&str], text: &str) -> Job {
+    /// A job of one text step (its fingerprint is its text and its dependencies'); also the reuse tests'.
+    pub(crate) fn job(name: &str, deps: &[&str], text: &str) -> Job {
         Job {
             name: name.into(),
             deps: deps.iter().map(|d| (*d).to_string()).collect(),

@@ -13,6 +13,7 @@ pub mod graph;
 mod paired;
 pub mod plan;
 pub mod report;
+mod reuse;
 
 use plan::{Profile, ROWS, Row, Sources};
 
@@ -78,6 +79,17 @@ pub struct KittiArgs {
     /// `ImageSets/`).
     #[arg(long)]
     pub crashd: Option<PathBuf>,
+    /// Scenes of the CrashD-like set in place of the profile's (each a damaged scene and its clean twin). A scene
+    /// is rendered from the seed and its index, so a larger set holds the profile's set as its first scenes.
+    #[arg(long)]
+    pub crashd_scenes: Option<usize>,
+    /// Frames of the Waymo-like set in place of the profile's.
+    #[arg(long)]
+    pub waymo_frames: Option<usize>,
+    /// Another run folder whose done jobs this run takes where their fingerprints are this run's: hard links
+    /// (copies across file systems), so a run with larger test sets or more rows retrains nothing it has.
+    #[arg(long)]
+    pub reuse: Option<PathBuf>,
     /// Backend of every step (default: the profile's).
     #[arg(long)]
     pub device: Option<String>,
@@ -163,11 +175,30 @@ pub fn run(a: &Args) -> Result<()> {
     }
 }
 
-fn kitti(a: &KittiArgs) -> Result<()> {
+/// The profile of a run: the named one with the sizes and backend the flags give.
+fn profile_of(a: &KittiArgs) -> Result<Profile> {
     let mut profile = Profile::named(&a.profile)?;
     if let Some(d) = &a.device {
         profile.device.clone_from(d);
     }
+    for (flag, size, given, field) in [
+        ("--crashd-scenes", a.crashd_scenes, &a.crashd, &mut profile.crashd_scenes),
+        ("--waymo-frames", a.waymo_frames, &a.waymo, &mut profile.waymo_frames),
+    ] {
+        let Some(n) = size else { continue };
+        if n == 0 {
+            bail!("{flag} needs at least 1");
+        }
+        if let Some(g) = given {
+            bail!("{flag} sizes a simulated set, but that set is given ({}): give one or the other", g.display());
+        }
+        *field = n;
+    }
+    Ok(profile)
+}
+
+fn kitti(a: &KittiArgs) -> Result<()> {
+    let profile = profile_of(a)?;
     if a.seeds == 0 {
         bail!("--seeds needs at least 1");
     }
@@ -210,17 +241,30 @@ fn kitti(a: &KittiArgs) -> Result<()> {
         let old = Plan::read(&root)?;
         if old.profile != plan.profile || old.seeds != plan.seeds || old.sources != plan.sources {
             bail!(
-                "{} holds a benchmark with another profile, seed count or sources ({} profile, {} seeds); give \
-                 another --out",
+                "{} holds a benchmark with another profile, set sizes, seed count or sources ({} profile, {} CrashD \
+                 scenes, {} Waymo frames, {} seeds); give another --out, with `--reuse {}` to take the jobs it has \
+                 done that this run needs",
                 root.display(),
                 old.profile.name,
-                old.seeds
+                old.profile.crashd_scenes,
+                old.profile.waymo_frames,
+                old.seeds,
+                root.display()
             );
         }
         stored.row_ids.extend(old.row_ids);
         stored.row_ids = canonical_rows(std::mem::take(&mut stored.row_ids));
     }
     crashd_io::write_atomic(&plan_path, serde_json::to_string_pretty(&stored)?.as_bytes())?;
+    if let Some(from) = &a.reuse {
+        let from =
+            std::fs::canonicalize(from).with_context(|| format!("--reuse {}: no such folder", from.display()))?;
+        if from == root {
+            bail!("--reuse {} is the run folder itself", from.display());
+        }
+        let linked = reuse::link_done(&root, &from, &jobs, &mine)?;
+        println!("{} done jobs taken from {}", linked.len(), from.display());
+    }
     let exe = std::env::current_exe().context("locating the vfield executable")?;
     let opts = graph::RunOptions { exe, parallel: a.jobs, wait_s: a.wait_s, quiet: a.quiet };
     let t = std::time::Instant::now();
@@ -287,5 +331,63 @@ mod device_tests {
         tpu.device = "tpu".into();
         let err = compiled_in(&tpu, &["flex", "wgpu"]).expect_err("an unknown backend").to_string();
         assert!(err.contains("`tpu`") && err.contains("it has: flex, wgpu"), "{err}");
+    }
+}
+
+#[cfg(test)]
+mod size_tests {
+    #![allow(clippy::unwrap_used)]
+    use clap::Parser;
+
+    use super::{KittiArgs, Sources, graph, plan, profile_of};
+
+    #[derive(Debug, Parser)]
+    struct Cli {
+        #[command(flatten)]
+        k: KittiArgs,
+    }
+
+    fn args(extra: &[&str]) -> KittiArgs {
+        Cli::try_parse_from(std::iter::once("kitti").chain(extra.iter().copied())).unwrap().k
+    }
+
+    #[test]
+    fn the_test_sets_sizes_replace_the_profiles_and_change_only_what_reads_them() {
+        let base = profile_of(&args(&[])).unwrap();
+        let big = profile_of(&args(&["--crashd-scenes", "2400", "--waymo-frames", "900"])).unwrap();
+        assert_eq!((base.crashd_scenes, base.waymo_frames), (600, 300));
+        assert_eq!((big.crashd_scenes, big.waymo_frames), (2400, 900));
+        assert_ne!(base, big, "a folder of the profile's sizes must refuse the larger ones (bench.json)");
+        let err = profile_of(&args(&["--crashd-scenes", "0"])).unwrap_err().to_string();
+        assert!(err.contains("--crashd-scenes needs at least 1"), "{err}");
+        let tmp = tempfile::tempdir().unwrap();
+        let given = tmp.path().display().to_string();
+        let err = profile_of(&args(&["--waymo-frames", "10", "--waymo", &given])).unwrap_err().to_string();
+        assert!(err.contains("that set is given"), "{err}");
+
+        // Only the CrashD-like set is larger: its data job, the evaluations and paired differences that read it
+        // and the SN rows (statistics of each target set) change; every training, field, bank and attack of
+        // the other rows keeps its fingerprint, so `--reuse` takes them from a finished run.
+        let crashd_only = profile_of(&args(&["--crashd-scenes", "2400"])).unwrap();
+        let rows: Vec<plan::Row> = plan::ROWS.to_vec();
+        let fp =
+            |p: &plan::Profile| graph::fingerprints(&plan::jobs(p, &Sources::default(), &rows, 2).unwrap()).unwrap();
+        let (a, b) = (fp(&base), fp(&crashd_only));
+        assert_eq!(a.keys().collect::<Vec<_>>(), b.keys().collect::<Vec<_>>());
+        let changed: Vec<&String> = a.keys().filter(|k| a[*k] != b[*k]).collect();
+        assert!(changed.iter().any(|k| *k == "data-crashd"));
+        for name in a.keys() {
+            let reads_crashd = ["data-crashd", "sn-delta-crashd"].contains(&name.as_str())
+                || name.starts_with("eval-")
+                || name.starts_with("paired-")
+                || name.contains("-crashd-s");
+            assert_eq!(a[name] != b[name], reads_crashd, "{name}: changed with the CrashD-like set's size?");
+        }
+        for name in ["train-standard-s0", "train-vfield-s1", "bank-s0", "train-sn-s0", "asr-l2-s1", "data-waymo"] {
+            assert!(a.contains_key(name) && !changed.contains(&&name.to_string()), "{name}");
+        }
+        for name in ["eval-standard-s0", "eval-vfield-s1", "paired-vfield", "train-sn-crashd-s0"] {
+            assert!(changed.contains(&&name.to_string()), "{name} did not change");
+        }
     }
 }
