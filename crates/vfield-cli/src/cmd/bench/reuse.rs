@@ -8,13 +8,14 @@ use std::path::Path;
 
 use anyhow::{Context, Result};
 
-use super::graph::{fingerprints, is_done};
+use super::graph::{claim, fingerprints, is_done};
 use super::plan::{Job, job_dir};
 
 /// Takes into `root` every job of `mine` that `from` has done with this run's fingerprint and `root` has not
 /// begun (no folder): its folder, file by file, as hard links (copies where a link cannot be made, as across
 /// file systems), under a temporary name renamed into place once complete, so that a killed run leaves no half
-/// job behind. The two folders then share those files; a job that runs again in `root` empties its folder first
+/// job behind. Each job is taken under its lock (`graph::claim`), as a job is run: a job another process on
+/// `root` holds is left to it, so two runs with `--reuse` on one folder never link one job at once. The two folders then share those files; a job that runs again in `root` empties its folder first
 /// (`graph::run_job` removes it, it never writes into a done job's files), so `from` is never changed. Returns
 /// the jobs taken, in plan order.
 ///
@@ -24,6 +25,7 @@ pub fn link_done(root: &Path, from: &Path, jobs: &[Job], mine: &BTreeSet<String>
     let fps = fingerprints(jobs)?;
     let mut taken = Vec::new();
     for j in jobs.iter().filter(|j| mine.contains(&j.name)) {
+        let Some(_lock) = claim(root, &j.name)? else { continue };
         let dst = root.join(job_dir(&j.name));
         if dst.exists() || !is_done(from, &j.name, &fps[&j.name]) {
             continue;
@@ -111,6 +113,12 @@ mod tests {
                 .unwrap()
                 .any(|e| { e.unwrap().file_name().to_string_lossy().starts_with(".reuse-") })
         );
+        // A job another process on the folder holds is left to it.
+        let third = tmp.path().join("third");
+        let held = claim(&third, "train").unwrap().expect("a free lock");
+        assert_eq!(link_done(&third, &old, &after, &mine).unwrap(), ["data"]);
+        drop(held);
+        assert_eq!(link_done(&third, &old, &after, &mine).unwrap(), ["train"]);
         // A job the new folder has begun is its own: never replaced.
         let taken = link_done(&new, &old, &after, &mine).unwrap();
         assert!(taken.is_empty(), "{taken:?}");
