@@ -88,9 +88,26 @@ pub fn sample_from(id: &str, points: Vec<[f32; 4]>, objects: &[Object], class_na
 /// [`DataError::Io`] for the first unreadable frame, [`DataError::Empty`] when nothing is left; `source_name`
 /// names the source in that message.
 pub fn load(source: &dyn FrameSource, source_name: &str, opts: &LoadOptions<'_>) -> Result<Loaded, DataError> {
-    use rayon::prelude::*;
     let n = if opts.limit == 0 { source.len() } else { source.len().min(opts.limit) };
-    let read: Result<Vec<(LabelledFrame, Vec<String>)>, crashd_io::IoError> = (0..n)
+    let loaded = load_range(source, 0..n, opts)?;
+    if loaded.frames.is_empty() {
+        return Err(DataError::Empty { source_name: source_name.to_string() });
+    }
+    Ok(loaded)
+}
+
+/// Frames `range` of `source` (read side by side), as [`load`] reads them but without its limit and without
+/// refusing an empty range: what a caller that streams a large source chunk by chunk reads at each step.
+///
+/// # Errors
+/// [`DataError::Io`] naming the first frame that could not be read.
+pub fn load_range(
+    source: &dyn FrameSource,
+    range: std::ops::Range<usize>,
+    opts: &LoadOptions<'_>,
+) -> Result<Loaded, DataError> {
+    use rayon::prelude::*;
+    let read: Result<Vec<(LabelledFrame, Vec<String>)>, crashd_io::IoError> = range
         .into_par_iter()
         .map(|i| {
             let mut f = source.load(i)?;
@@ -102,17 +119,15 @@ pub fn load(source: &dyn FrameSource, source_name: &str, opts: &LoadOptions<'_>)
             Ok((frame, f.meta.warnings))
         })
         .collect();
-    let mut frames = Vec::with_capacity(n);
+    let read = read?;
+    let mut frames = Vec::with_capacity(read.len());
     let mut warnings = Vec::new();
-    for (f, w) in read? {
+    for (f, w) in read {
         frames.push(f);
         warnings.extend(w);
     }
     // A reader that filtered already (KittiDir with its own filter) warns the same way: say it once.
     warnings.dedup();
-    if frames.is_empty() {
-        return Err(DataError::Empty { source_name: source_name.to_string() });
-    }
     Ok(Loaded { frames, warnings })
 }
 
