@@ -181,4 +181,23 @@ mod tests {
         let e = load(&empty, "memory", &opts).unwrap_err();
         assert_eq!(e.to_string(), "memory: no frames to load");
     }
+
+    /// A range reads exactly its frames, in order, with their warnings; an empty one is no error (a streaming
+    /// caller decides what an empty source is), and a range past the source's end names the missing frame.
+    #[test]
+    fn a_range_reads_its_frames() {
+        let src = Memory(vec![frame("a", "car"), frame("b", "Car"), frame("c", "Car")]);
+        let names = ["Car".to_string()];
+        let opts = LoadOptions { class_names: &names, fov_filter: true, limit: 0 };
+        let got = load_range(&src, 1..3, &opts).unwrap();
+        let ids: Vec<&str> = got.frames.iter().map(|f| f.sample.id.as_str()).collect();
+        assert_eq!(ids, ["b", "c"]);
+        assert_eq!(got.warnings.len(), 2, "{:?}", got.warnings);
+        assert!(got.warnings[0].starts_with("b: no calibration"), "{:?}", got.warnings);
+        assert_eq!(got.frames, load(&src, "memory", &opts).unwrap().frames[1..]);
+        let none = load_range(&src, 2..2, &opts).unwrap();
+        assert!(none.frames.is_empty() && none.warnings.is_empty());
+        let e = load_range(&src, 2..4, &opts).unwrap_err();
+        assert!(e.to_string().contains("frame 3"), "{e}");
+    }
 }
