@@ -68,7 +68,9 @@ pub fn lock_path(root: &Path, name: &str) -> PathBuf {
 
 /// Takes a job's lock (an exclusive advisory lock, released when the file is dropped or the process dies), or
 /// `None` when another process holds it. Two runs on one folder (a second terminal, shards on one disk) thus
-/// never run one job twice at a time; a killed run's locks go with it.
+/// never run one job twice at a time; a killed run's locks go with it, once the step it was running has ended
+/// too: each step holds its job's lock as its standard input ([`hold_lock`]), so a step that outlives its run
+/// (the run alone killed, not its process group) is not started again beside itself.
 ///
 /// # Errors
 /// The lock file cannot be created or locked for another reason than another holder.
@@ -88,6 +90,16 @@ pub fn claim(root: &Path, name: &str) -> Result<Option<std::fs::File>> {
         Err(std::fs::TryLockError::WouldBlock) => Ok(None),
         Err(std::fs::TryLockError::Error(e)) => Err(e).with_context(|| format!("locking {}", path.display())),
     }
+}
+
+/// Gives a step's process the job's lock as its standard input (no step reads it): the lock belongs to the open
+/// file, which the child then shares, so it is held until both the run and the step have let it go.
+///
+/// # Errors
+/// The lock file's descriptor cannot be duplicated.
+fn hold_lock(cmd: &mut Command, lock: &std::fs::File) -> Result<()> {
+    cmd.stdin(Stdio::from(lock.try_clone().context("duplicating a job lock's descriptor")?));
+    Ok(())
 }
 
 /// The jobs of shard `s`: the i-th job (in plan order) belongs to shard `i mod K`.
@@ -224,7 +236,7 @@ pub fn run(root: &Path, jobs: &[Job], mine: &BTreeSet<String>, opts: &RunOptions
                     (j.clone(), fps[&j.name].clone(), tx.clone(), root.to_path_buf(), opts.exe.clone());
                 std::thread::spawn(move || {
                     let t = Instant::now();
-                    let r = run_job(&root, &job, &fp, &exe)
+                    let r = run_job(&root, &job, &fp, &exe, &lock)
                         .map(|()| t.elapsed().as_secs_f64())
                         .map_err(|e| format!("{e:#}"));
                     // The lock goes with the thread: released when the job has ended, done or not.
@@ -298,7 +310,7 @@ pub fn run(root: &Path, jobs: &[Job], mine: &BTreeSet<String>, opts: &RunOptions
 }
 
 /// Runs one job's steps in `root`, after emptying its folder when it holds another fingerprint's work.
-fn run_job(root: &Path, job: &Job, fingerprint: &str, exe: &Path) -> Result<()> {
+fn run_job(root: &Path, job: &Job, fingerprint: &str, exe: &Path, lock: &std::fs::File) -> Result<()> {
     let dir = root.join(job_dir(&job.name));
     let fp_file = dir.join("fingerprint");
     match std::fs::read_to_string(&fp_file) {
@@ -345,6 +357,7 @@ fn run_job(root: &Path, job: &Job, fingerprint: &str, exe: &Path) -> Result<()> 
                 for var in SCHEDULER_ENV {
                     cmd.env_remove(var);
                 }
+                hold_lock(&mut cmd, lock)?;
                 let child = cmd
                     .args(args)
                     .current_dir(root)
@@ -402,6 +415,30 @@ pub(crate) mod tests {
             steps: vec![Step::Text { path: job_dir(name).join("out.txt"), text: text.into() }],
             cost: 1.0,
         }
+    }
+
+    /// A step holds its job's lock while it lives, even once the run has let go of it (as when the run alone is
+    /// killed): another run on the folder cannot claim the job until the step has ended.
+    #[test]
+    fn a_step_holds_its_jobs_lock_until_it_ends() {
+        let dir = tempfile::tempdir().unwrap();
+        let lock = claim(dir.path(), "j").unwrap().expect("a free lock");
+        let mut cmd = Command::new("sh");
+        cmd.args(["-c", "sleep 1"]);
+        hold_lock(&mut cmd, &lock).unwrap();
+        let mut child = cmd.spawn().unwrap();
+        // The command keeps its copy of the descriptor until dropped (`run_job` drops it with each step).
+        drop(cmd);
+        drop(lock);
+        assert!(claim(dir.path(), "j").unwrap().is_none(), "the running step holds the lock");
+        assert!(child.wait().unwrap().success());
+        assert!(claim(dir.path(), "j").unwrap().is_some(), "released once the step has ended");
+        // Without it, the lock goes with the run's file at once.
+        let lock = claim(dir.path(), "k").unwrap().expect("a free lock");
+        let mut child = Command::new("sh").args(["-c", "sleep 1"]).spawn().unwrap();
+        drop(lock);
+        assert!(claim(dir.path(), "k").unwrap().is_some());
+        child.wait().unwrap();
     }
 
     #[test]
