@@ -95,10 +95,12 @@ pub fn write_predictions_in(
 }
 
 /// Loads the run, predicts every frame of `source` (named `source_name` in messages) and writes the KITTI result
-/// files to `out_dir`. The run's `data.fov_filter` applies to the frames as it did in training.
+/// files to `out_dir`. The run's `data.fov_filter` applies to the frames as it did in training. The frames are
+/// streamed, [`PREDICT_CHUNK`] at a time.
 ///
 /// # Errors
-/// [`PredictError`] for the run, the data or the output.
+/// [`PredictError`] for the run, the data or the output. A frame that cannot be read stops the run there: the
+/// result files of the chunks before it are written (each atomically), none of its own chunk.
 pub fn predict_source(
     run_dir: &Path,
     source: &dyn FrameSource,
