@@ -15,9 +15,10 @@ use super::plan::{Job, job_dir};
 /// begun (no folder): its folder, file by file, as hard links (copies where a link cannot be made, as across
 /// file systems), under a temporary name renamed into place once complete, so that a killed run leaves no half
 /// job behind. Each job is taken under its lock (`graph::claim`), as a job is run: a job another process on
-/// `root` holds is left to it, so two runs with `--reuse` on one folder never link one job at once. The two folders then share those files; a job that runs again in `root` empties its folder first
-/// (`graph::run_job` removes it, it never writes into a done job's files), so `from` is never changed. Returns
-/// the jobs taken, in plan order.
+/// `root` holds is left to it, so two runs with `--reuse` on one folder never link one job at once. The two
+/// folders then share those files; a job that runs again in `root` empties its folder first (`graph::run_job`
+/// removes it, it never writes into a done job's files), so `from` is never changed. Returns the jobs taken, in
+/// plan order.
 ///
 /// # Errors
 /// A file that can be neither linked nor copied, or a folder that cannot be made or renamed.
