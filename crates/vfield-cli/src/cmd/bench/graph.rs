@@ -111,6 +111,30 @@ pub fn shard_of(jobs: &[Job], s: Option<ShardSpec>) -> BTreeSet<String> {
         .collect()
 }
 
+/// The named jobs and every job they need, directly or through others (`--only`).
+///
+/// # Errors
+/// A name that is no job of the graph (the message lists the graph's jobs).
+pub fn needed_by(jobs: &[Job], names: &[String]) -> Result<BTreeSet<String>> {
+    let by_name: BTreeMap<&str, &Job> = jobs.iter().map(|j| (j.name.as_str(), j)).collect();
+    let mut out = BTreeSet::new();
+    let mut stack: Vec<&str> = Vec::new();
+    for n in names {
+        if !by_name.contains_key(n.as_str()) {
+            let all: Vec<&str> = jobs.iter().map(|j| j.name.as_str()).collect();
+            bail!("--only {n}: no such job; this benchmark's jobs are {}", all.join(", "));
+        }
+        stack.push(n);
+    }
+    while let Some(n) = stack.pop() {
+        if out.insert(n.to_string()) {
+            // `fingerprints` refuses a dependency that is no job; here such a name is simply not followed.
+            stack.extend(by_name.get(n).into_iter().flat_map(|j| j.deps.iter().map(String::as_str)));
+        }
+    }
+    Ok(out)
+}
+
 /// How a run of the graph went.
 #[derive(Debug, Default)]
 pub struct Outcome {
@@ -478,6 +502,30 @@ pub(crate) mod tests {
         let third = run(&root, &changed, &all, &opts).unwrap();
         assert_eq!((third.reused, third.ran), (vec!["a".to_string()], vec!["b".to_string(), "c".to_string()]));
         assert_eq!(std::fs::read_to_string(dir.path().join("jobs/b/out.txt")).unwrap(), "two");
+    }
+
+    #[test]
+    fn only_runs_the_named_jobs_and_what_they_need() {
+        let dir = tempfile::tempdir().unwrap();
+        let jobs = [
+            job("data", &[], "d"),
+            job("train-s0", &["data"], "0"),
+            job("train-s1", &["data"], "1"),
+            job("eval-s1", &["train-s1"], "e1"),
+            job("paired", &["eval-s1", "train-s0"], "p"),
+        ];
+        let sel = needed_by(&jobs, &["eval-s1".to_string()]).unwrap();
+        assert_eq!(sel.iter().map(String::as_str).collect::<Vec<_>>(), ["data", "eval-s1", "train-s1"]);
+        let err = needed_by(&jobs, &["eval-s2".to_string()]).unwrap_err().to_string();
+        assert!(err.contains("eval-s2") && err.contains("train-s0"), "{err}");
+        let opts = RunOptions { exe: PathBuf::from("/nonexistent"), parallel: 2, wait_s: 30, quiet: true };
+        let o = run(dir.path(), &jobs, &sel, &opts).unwrap();
+        assert_eq!(o.ran, ["data", "train-s1", "eval-s1"]);
+        assert!(o.failed.is_empty() && o.skipped.is_empty());
+        assert!(!dir.path().join("jobs/train-s0").exists(), "a job the selection does not need is not run");
+        // The whole graph later runs only what the selection left.
+        let o = run(dir.path(), &jobs, &shard_of(&jobs, None), &opts).unwrap();
+        assert_eq!((o.reused.len(), o.ran), (3, vec!["train-s0".to_string(), "paired".to_string()]));
     }
 
     /// A job whose only step fails: run, it would show in `failed`.

@@ -62,6 +62,10 @@ pub struct KittiArgs {
     /// with `--shard-count`) give the shard.
     #[arg(long)]
     pub shard: Option<String>,
+    /// Run only these jobs (comma-separated names, as `--dry-run` lists them) and the jobs they need, e.g.
+    /// `--only eval-vfield-s2` for one seed of one row; with `--shard`, only this shard's part of them.
+    #[arg(long, value_delimiter = ',')]
+    pub only: Option<Vec<String>>,
     /// The number of shards when the index comes from `JOB_COMPLETION_INDEX`.
     #[arg(long)]
     pub shard_count: Option<usize>,
@@ -221,11 +225,22 @@ fn kitti(a: &KittiArgs) -> Result<()> {
     let plan = Plan { profile, seeds: a.seeds, row_ids, sources, rows: Vec::new() }.resolve()?;
     let jobs = plan::jobs(&plan.profile, &plan.sources, &plan.rows, plan.seeds)?;
     let shard = super::learn::shard_from(a.shard.as_deref(), a.shard_count, &|k| std::env::var(k).ok())?;
-    let mine = graph::shard_of(&jobs, shard);
+    let mut mine = graph::shard_of(&jobs, shard);
+    let selected = match &a.only {
+        Some(names) => Some(graph::needed_by(&jobs, names)?),
+        None => None,
+    };
+    if let Some(sel) = &selected {
+        mine.retain(|j| sel.contains(j));
+    }
     if a.dry_run {
         let fps = graph::fingerprints(&jobs)?;
         for j in &jobs {
-            let tag = if mine.contains(&j.name) { "" } else { " (another shard)" };
+            let tag = match &selected {
+                Some(sel) if !sel.contains(&j.name) => " (not selected)",
+                _ if !mine.contains(&j.name) => " (another shard)",
+                _ => "",
+            };
             println!("{} {}{tag}  <- {}", fps[&j.name], j.name, j.deps.join(", "));
         }
         return Ok(());
@@ -282,6 +297,13 @@ fn kitti(a: &KittiArgs) -> Result<()> {
             eprintln!("failed: {j}: {e}");
         }
         bail!("{} job(s) failed; a rerun continues from what is done", outcome.failed.len());
+    }
+    if selected.is_some() {
+        println!(
+            "the selected jobs are done; `vfield bench report {}` writes the report when every job is",
+            root.display()
+        );
+        return Ok(());
     }
     if shard.is_some_and(|s| s.count > 1) {
         println!("shard done; when every shard is, `vfield bench report {}` writes the report", root.display());
