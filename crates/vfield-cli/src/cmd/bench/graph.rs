@@ -19,7 +19,7 @@ use anyhow::{Context, Result, bail};
 use vfield_bank::ShardSpec;
 use vfield_detect::config::{AugmentStep, Config};
 
-use super::plan::{Job, Step, job_dir};
+use super::plan::{Job, Step, job_dir, with_needs};
 
 /// The variables through which Slurm array tasks and Kubernetes Indexed Jobs name a shard.
 const SCHEDULER_ENV: [&str; 4] =
@@ -111,28 +111,17 @@ pub fn shard_of(jobs: &[Job], s: Option<ShardSpec>) -> BTreeSet<String> {
         .collect()
 }
 
-/// The named jobs and every job they need, directly or through others (`--only`).
+/// The named jobs and every job they need, directly or through others (`--only`). `jobs` in dependency order,
+/// as a plan is.
 ///
 /// # Errors
 /// A name that is no job of the graph (the message lists the graph's jobs).
 pub fn needed_by(jobs: &[Job], names: &[String]) -> Result<BTreeSet<String>> {
-    let by_name: BTreeMap<&str, &Job> = jobs.iter().map(|j| (j.name.as_str(), j)).collect();
-    let mut out = BTreeSet::new();
-    let mut stack: Vec<&str> = Vec::new();
-    for n in names {
-        if !by_name.contains_key(n.as_str()) {
-            let all: Vec<&str> = jobs.iter().map(|j| j.name.as_str()).collect();
-            bail!("--only {n}: no such job; this benchmark's jobs are {}", all.join(", "));
-        }
-        stack.push(n);
+    if let Some(n) = names.iter().find(|n| !jobs.iter().any(|j| &j.name == *n)) {
+        let all: Vec<&str> = jobs.iter().map(|j| j.name.as_str()).collect();
+        bail!("--only {n}: no such job; this benchmark's jobs are {}", all.join(", "));
     }
-    while let Some(n) = stack.pop() {
-        if out.insert(n.to_string()) {
-            // `fingerprints` refuses a dependency that is no job; here such a name is simply not followed.
-            stack.extend(by_name.get(n).into_iter().flat_map(|j| j.deps.iter().map(String::as_str)));
-        }
-    }
-    Ok(out)
+    Ok(with_needs(jobs, names.iter().cloned().collect()))
 }
 
 /// How a run of the graph went.

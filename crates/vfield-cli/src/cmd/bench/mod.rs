@@ -62,13 +62,13 @@ pub struct KittiArgs {
     /// with `--shard-count`) give the shard.
     #[arg(long)]
     pub shard: Option<String>,
+    /// The number of shards when the index comes from `JOB_COMPLETION_INDEX`.
+    #[arg(long)]
+    pub shard_count: Option<usize>,
     /// Run only these jobs (comma-separated names, as `--dry-run` lists them) and the jobs they need, e.g.
     /// `--only eval-vfield-s2` for one seed of one row; with `--shard`, only this shard's part of them.
     #[arg(long, value_delimiter = ',')]
     pub only: Option<Vec<String>>,
-    /// The number of shards when the index comes from `JOB_COMPLETION_INDEX`.
-    #[arg(long)]
-    pub shard_count: Option<usize>,
     /// How long a shard waits for a job of another shard it needs, seconds.
     #[arg(long, default_value_t = 7 * 24 * 3600)]
     pub wait_s: u64,
@@ -226,10 +226,7 @@ fn kitti(a: &KittiArgs) -> Result<()> {
     let jobs = plan::jobs(&plan.profile, &plan.sources, &plan.rows, plan.seeds)?;
     let shard = super::learn::shard_from(a.shard.as_deref(), a.shard_count, &|k| std::env::var(k).ok())?;
     let mut mine = graph::shard_of(&jobs, shard);
-    let selected = match &a.only {
-        Some(names) => Some(graph::needed_by(&jobs, names)?),
-        None => None,
-    };
+    let selected = a.only.as_deref().map(|names| graph::needed_by(&jobs, names)).transpose()?;
     if let Some(sel) = &selected {
         mine.retain(|j| sel.contains(j));
     }

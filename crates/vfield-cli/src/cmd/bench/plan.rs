@@ -687,15 +687,19 @@ fn prune(jobs: &mut Vec<Job>) {
             || j.name.starts_with("figure-")
             || j.name.starts_with("train-")
     };
-    let mut keep: std::collections::BTreeSet<String> =
-        jobs.iter().filter(|j| wanted(j)).map(|j| j.name.clone()).collect();
-    // Everything the kept jobs need, transitively (jobs are in dependency order, so one backward pass suffices).
+    let keep = with_needs(jobs, jobs.iter().filter(|j| wanted(j)).map(|j| j.name.clone()).collect());
+    jobs.retain(|j| keep.contains(&j.name));
+}
+
+/// `keep` and every job its jobs need, transitively (`prune`, and `--only` through `graph::needed_by`). `jobs`
+/// are in dependency order, as every plan is (each job after those it needs), so one backward pass suffices.
+pub fn with_needs(jobs: &[Job], mut keep: std::collections::BTreeSet<String>) -> std::collections::BTreeSet<String> {
     for j in jobs.iter().rev() {
         if keep.contains(&j.name) {
             keep.extend(j.deps.iter().cloned());
         }
     }
-    jobs.retain(|j| keep.contains(&j.name));
+    keep
 }
 
 #[cfg(test)]
