@@ -1,7 +1,8 @@
 //! The benchmark's report, from what the jobs wrote: `metrics.json` (one flat record per number), `report.md`
-//! (shaped like the paper's Table 1, the paper's numbers beside ours, Table 5's ASRs, the domain gap, the CrashD
-//! breakdown with TP / FP / FN) and `figures/` (out-of-domain AP per row with error bars, a car under a learned
-//! field, PR curves). It reads only files, so `vfield bench report DIR` merges what the shards of a run wrote.
+//! (shaped like the paper's Table 1, the paper's numbers beside ours, each row's difference to the standard row
+//! paired over frames and over seeds, Table 5's ASRs, the domain gap, the CrashD breakdown with TP / FP / FN) and
+//! `figures/` (out-of-domain AP per row with error bars, a car under a learned field, PR curves). It reads only
+//! files, so `vfield bench report DIR` merges what the shards of a run wrote.
 
 use std::collections::BTreeMap;
 use std::fmt::Write as _;
@@ -289,6 +290,44 @@ fn paired<'a>(recs: &'a [Record], row: &str, col: &(&str, &str, &str, &str, f64,
     })
 }
 
+/// Student's t quantile 0.975 with `df` degrees of freedom (the half-width of a 95 % interval of a mean, in its
+/// standard errors); beyond 30 the first-order expansion z + (z^3 + z) / (4 df).
+fn t975(df: usize) -> f64 {
+    const T: [f64; 30] = [
+        12.706, 4.303, 3.182, 2.776, 2.571, 2.447, 2.365, 2.306, 2.262, 2.228, 2.201, 2.179, 2.160, 2.145, 2.131,
+        2.120, 2.110, 2.101, 2.093, 2.086, 2.080, 2.074, 2.069, 2.064, 2.060, 2.056, 2.052, 2.048, 2.045, 2.042,
+    ];
+    match df {
+        0 => f64::INFINITY,
+        1..=30 => T[df - 1],
+        _ => 1.959_964 + 2.373 / df as f64,
+    }
+}
+
+/// A row's AP minus the standard row's of the same seed in a column, at every seed where both are evaluated.
+fn seed_differences(recs: &[Record], row: &str, col: &(&str, &str, &str, &str, f64, &str)) -> Vec<f64> {
+    let base = cell(recs, "standard", col);
+    let mut d: Vec<(u64, f64)> = cell(recs, row, col)
+        .iter()
+        .filter_map(|r| base.iter().find(|b| b.seed == r.seed).map(|b| (r.seed, r.ap_r40 - b.ap_r40)))
+        .collect();
+    d.sort_by_key(|x| x.0);
+    d.into_iter().map(|x| x.1).collect()
+}
+
+/// The cell of the seeds' paired table: the mean difference, its 95 % t interval over the seeds, the seeds at
+/// which the row is ahead, and whether the interval excludes 0. `None` below two seeds.
+fn over_seeds_cell(d: &[f64]) -> Option<(String, bool)> {
+    if d.len() < 2 {
+        return None;
+    }
+    let (m, sd) = mean_std(d);
+    let half = t975(d.len() - 1) * sd / (d.len() as f64).sqrt();
+    let ahead = d.iter().filter(|x| **x > 0.0).count();
+    let called = m - half > 0.0 || m + half < 0.0;
+    Some((format!("{m:+.2} [{:+.1}, {:+.1}] ({ahead}/{})", m - half, m + half, d.len()), called))
+}
+
 /// A cell's mean, spread, interval and text over its seeds (`c`, one record a seed): the seeds' std and mean ± std,
 /// or for one seed half its bootstrap interval's width and that interval.
 fn summary(c: &[&Record]) -> Option<Summary> {
@@ -497,6 +536,49 @@ pub fn markdown(plan: &Plan, recs: &[Record], figures: &[(String, PathBuf)]) -> 
         }
         md.push('\n');
     }
+    // The same differences paired by seed: the spread the frames' interval leaves out, without Table 1's rule's
+    // assumption that the two rows' seeds are unrelated (a field row is learned against its seed's standard
+    // detector).
+    let diff_cols: Vec<_> = COLUMNS.iter().filter(|c| c.3 != "asr").collect();
+    let others: Vec<&Row> = plan.rows.iter().filter(|r| r.id != "standard").collect();
+    let by_seed: Vec<Vec<Option<(String, bool)>>> = others
+        .iter()
+        .map(|r| diff_cols.iter().map(|c| over_seeds_cell(&seed_differences(recs, r.id, c))).collect())
+        .collect();
+    if by_seed.iter().flatten().any(Option::is_some) {
+        let _ = writeln!(
+            md,
+            "## Differences to the standard row, paired over seeds\n\nAt each seed, the row's AP minus the standard \
+             row's of the same seed (the seed's fields and attacks are learned against that standard detector); the \
+             mean over the seeds, its 95 % interval over seeds (Student's t with K - 1 degrees of freedom: mean ± \
+             t * std / sqrt(K)), and (k/K) the seeds at which the row is ahead. The interval is the training seeds' \
+             sampling of the difference, which the frames' interval leaves out; pairing by seed removes what the \
+             two rows of one seed share, which Table 1's rule counts as spread. **Bold**: the interval excludes 0. \
+             With few seeds it is wide (t = {:.2} for 3 seeds, {:.2} for 5).\n",
+            t975(2),
+            t975(4)
+        );
+        md.push_str("| method |");
+        for c in &diff_cols {
+            let _ = write!(md, " {} |", c.0);
+        }
+        md.push_str("\n|---|");
+        md.push_str(&"---:|".repeat(diff_cols.len()));
+        md.push('\n');
+        for (r, cells) in others.iter().zip(&by_seed) {
+            let _ = write!(md, "| {} |", r.label);
+            for c in cells {
+                let text = match c {
+                    Some((t, true)) => format!("**{t}**"),
+                    Some((t, false)) => t.clone(),
+                    None => "-".to_string(),
+                };
+                let _ = write!(md, " {text} |");
+            }
+            md.push('\n');
+        }
+        md.push('\n');
+    }
     let _ = writeln!(md, "## Table 1 (PointPillars block), the paper's: real KITTI, Waymo and CrashD\n");
     header(&mut md);
     for r in &plan.rows {
@@ -682,6 +764,45 @@ mod tests {
     }
 
     #[test]
+    fn the_seeds_paired_table_calls_a_difference_the_seeds_agree_on() {
+        assert_eq!(t975(2), 4.303);
+        assert_eq!(t975(4), 2.776);
+        assert!((t975(60) - 2.000).abs() < 2e-3 && t975(0).is_infinite());
+        // Seeds where the row is a point ahead each time, on standard detectors far apart: Table 1's rule (twice
+        // the larger std) does not call it, the seeds' pairing does.
+        let d = over_seeds_cell(&[1.1, 0.9, 1.0]).unwrap();
+        assert_eq!(d, ("+1.00 [+0.8, +1.2] (3/3)".to_string(), true));
+        let (text, called) = over_seeds_cell(&[2.0, 3.0, -2.5]).unwrap();
+        assert!(!called && text.ends_with("(2/3)"), "{text}");
+        assert!(over_seeds_cell(&[1.0]).is_none());
+        let plan = Plan {
+            profile: Profile::named("smoke").unwrap(),
+            seeds: 3,
+            row_ids: vec!["standard".into(), "vfield".into()],
+            sources: Sources::default(),
+            rows: vec![row("standard").unwrap(), row("vfield").unwrap()],
+        };
+        let other = |seed: u64, ap: f64| Record { row: "vfield".into(), ..moderate(seed, ap) };
+        // Seed 3 of the row has no standard detector to pair with: left out.
+        let recs = [
+            moderate(0, 60.0),
+            moderate(1, 64.0),
+            moderate(2, 68.0),
+            other(0, 61.1),
+            other(1, 64.9),
+            other(2, 69.0),
+            other(3, 10.0),
+        ];
+        let md = markdown(&plan, &recs, &[]);
+        assert!(md.contains("## Differences to the standard row, paired over seeds"), "{md}");
+        assert!(md.contains("| - | **+1.00 [+0.8, +1.2] (3/3)** | - |"), "{md}");
+        assert_eq!(seed_differences(&recs, "vfield", &COLUMNS[1]).len(), 3);
+        let md = markdown(&plan, &recs[..6], &[]);
+        assert!(md.contains("| 3D-VField | - | 65.00 ± 3.95 | - |"), "Table 1's rule does not call it: {md}");
+        assert!(md.contains("| - | **+1.00 [+0.8, +1.2] (3/3)** | - |"), "{md}");
+    }
+
+    #[test]
     fn a_run_still_going_reports_the_seeds_it_has() {
         let plan = Plan {
             profile: Profile::named("smoke").unwrap(),
@@ -728,6 +849,7 @@ mod tests {
         assert!(md.contains("**32.50 ± 0.71** |") && md.contains("| -0.50 [-1.5, +0.5] |"), "{md}");
         assert!(!markdown(&plan2, &called, &[]).contains("paired over frames"), "no paired job, no table");
         let three = [moderate(0, 60.0), moderate(1, 62.0), moderate(2, 61.0)];
+        assert!(!markdown(&plan2, &mixed, &[]).contains("paired over seeds"), "one seed of the row: no table");
         let md = markdown(&plan, &three, &[]);
         assert!(md.contains("3 seeds;") && !md.contains("so far") && md.contains("mean ± std over 3 seeds"), "{md}");
         // One seed of three evaluated: no spread yet, so no "mean ± std over 1 seeds".
