@@ -91,6 +91,7 @@ fn smoke_benchmark_resumes_after_kill_9_shards_merge_and_two_runs_share_a_folder
         "figures/ap_per_row.png",
         "figures/field.png",
         "paired over frames",
+        "detector jobs (training, fields, attacks, predictions) ran at SIMD level `",
     ] {
         assert!(report.contains(must), "report.md lacks `{must}`");
     }

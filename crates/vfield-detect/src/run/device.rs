@@ -26,6 +26,17 @@ pub fn available() -> Vec<&'static str> {
     v
 }
 
+/// The instruction set burn-flex's SIMD kernels (macerator) dispatch to on this CPU, with the target
+/// architecture: `x86_64 V4` (AVX-512), `x86_64 V3` (AVX2 and FMA), `x86_64 V2`, `x86_64 Scalar`, or another
+/// architecture's level. The `flex` backend computes other bytes at another level (its reductions run on other
+/// vector widths): the same seed on two CPUs of one level gives the same bytes, on two levels two trainings that
+/// differ like two seeds (docs/ARCHITECTURE.md, "Determinism"). The benchmark records it in every job's done
+/// marker, and its report says when a table mixes levels.
+#[must_use]
+pub fn simd_level() -> String {
+    format!("{} {:?}", std::env::consts::ARCH, macerator::Arch::detect())
+}
+
 /// The (non-autodiff) device of a backend name: `flex` always; `wgpu` with the `wgpu` feature; `cpu` (burn's
 /// CubeCL/LLVM CPU backend) with the `cpu` feature.
 ///
@@ -64,5 +75,29 @@ mod tests {
         let e = device_by_name("tpu").unwrap_err();
         assert_eq!(e.name, "tpu");
         assert!(e.to_string().contains("this build has: flex"), "{e}");
+    }
+
+    #[test]
+    fn the_simd_level_is_the_cpus() {
+        let level = simd_level();
+        assert!(level.starts_with(&format!("{} ", std::env::consts::ARCH)), "{level}");
+        #[cfg(target_arch = "x86_64")]
+        {
+            let v4 = ["avx512f", "avx512bw", "avx512cd", "avx512dq", "avx512vl"];
+            let has = |f: &str| match f {
+                "avx512f" => std::arch::is_x86_feature_detected!("avx512f"),
+                "avx512bw" => std::arch::is_x86_feature_detected!("avx512bw"),
+                "avx512cd" => std::arch::is_x86_feature_detected!("avx512cd"),
+                "avx512dq" => std::arch::is_x86_feature_detected!("avx512dq"),
+                "avx512vl" => std::arch::is_x86_feature_detected!("avx512vl"),
+                "avx2" => std::arch::is_x86_feature_detected!("avx2"),
+                _ => std::arch::is_x86_feature_detected!("fma"),
+            };
+            if v4.iter().all(|f| has(f)) {
+                assert_eq!(level, "x86_64 V4");
+            } else if !has("avx512f") && has("avx2") && has("fma") {
+                assert_eq!(level, "x86_64 V3");
+            }
+        }
     }
 }

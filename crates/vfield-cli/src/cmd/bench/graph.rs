@@ -392,7 +392,14 @@ fn run_job(root: &Path, job: &Job, fingerprint: &str, exe: &Path, lock: &std::fs
             }
         }
     }
-    let done = serde_json::json!({ "job": job.name, "fingerprint": fingerprint, "deps": job.deps });
+    // Where it ran: the detector's bytes depend on the SIMD level burn-flex dispatches to (the report checks that
+    // a table's detector jobs share one).
+    let done = serde_json::json!({
+        "job": job.name,
+        "fingerprint": fingerprint,
+        "deps": job.deps,
+        "simd": vfield_detect::run::device::simd_level(),
+    });
     crashd_io::write_atomic(&dir.join("done.json"), serde_json::to_string_pretty(&done)?.as_bytes())?;
     Ok(())
 }

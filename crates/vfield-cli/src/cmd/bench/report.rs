@@ -697,6 +697,70 @@ fn ood_figure(plan: &Plan, recs: &[Record], path: &Path) -> Result<()> {
     Ok(())
 }
 
+/// The jobs that run the detector (train, learn fields, attack, predict), whose bytes depend on the CPU's SIMD level.
+const DETECTOR_JOBS: [&str; 5] = ["train-", "fields-", "bank-", "asr-", "eval-"];
+
+/// The SIMD levels the detector jobs of a run folder ran at (their done markers' `simd`; `not recorded` for a
+/// marker written before it was), each with its jobs, sorted.
+fn simd_levels(root: &Path) -> BTreeMap<String, Vec<String>> {
+    let mut out: BTreeMap<String, Vec<String>> = BTreeMap::new();
+    let Ok(dir) = std::fs::read_dir(root.join(job_dir(""))) else { return out };
+    for e in dir.flatten() {
+        let name = e.file_name().to_string_lossy().into_owned();
+        if !DETECTOR_JOBS.iter().any(|p| name.starts_with(p)) {
+            continue;
+        }
+        let marker = std::fs::read_to_string(e.path().join("done.json")).ok();
+        if let Some(v) = marker.and_then(|t| serde_json::from_str::<Value>(&t).ok()) {
+            out.entry(v["simd"].as_str().unwrap_or("not recorded").to_string()).or_default().push(name);
+        }
+    }
+    for jobs in out.values_mut() {
+        jobs.sort();
+    }
+    out
+}
+
+/// The report's paragraph on the SIMD levels of its detector jobs: one level named; several called out with their
+/// jobs, since burn-flex computes other bytes at each (docs/ARCHITECTURE.md, "Determinism").
+fn simd_note(levels: &BTreeMap<String, Vec<String>>) -> String {
+    const WHY: &str = "burn-flex's kernels compute other bytes at each level, so the same seed trains another \
+                       detector there, as another seed would (docs/ARCHITECTURE.md, \"Determinism\")";
+    match levels.len() {
+        0 => "No detector job is done yet.".to_string(),
+        1 => {
+            let (level, jobs) = levels.iter().next().map_or(("", 0), |(l, j)| (l.as_str(), j.len()));
+            if level == "not recorded" {
+                format!(
+                    "The SIMD level of the {jobs} detector jobs is not recorded (their done markers are older than \
+                     the record); rows are comparable only if they ran on CPUs of one level: {WHY}."
+                )
+            } else {
+                format!(
+                    "All {jobs} detector jobs (training, fields, attacks, predictions) ran at SIMD level `{level}` \
+                     (burn-flex's kernels on that CPU); on a CPU of another level {WHY}."
+                )
+            }
+        }
+        _ => {
+            let list: Vec<String> = levels
+                .iter()
+                .map(|(level, jobs)| {
+                    let shown: Vec<&str> = jobs.iter().take(4).map(String::as_str).collect();
+                    let more = if jobs.len() > 4 { format!(" and {} more", jobs.len() - 4) } else { String::new() };
+                    format!("`{level}`: {} job(s), {}{more}", jobs.len(), shown.join(", "))
+                })
+                .collect();
+            format!(
+                "**The detector jobs ran at {} SIMD levels** ({}). {WHY}: compare only rows whose jobs share a level, \
+                 or rerun the others on such a CPU.",
+                levels.len(),
+                list.join("; ")
+            )
+        }
+    }
+}
+
 /// Writes metrics.json, report.md and figures/ into `root`; returns the report's path.
 ///
 /// # Errors
@@ -734,6 +798,11 @@ pub fn write(root: &Path, plan: &Plan) -> Result<PathBuf> {
         )?;
     }
     let md = markdown(plan, &recs, &figures);
+    // The SIMD levels go before the sources: a reader must know first whether the rows are comparable.
+    let md = match md.find("**Sources of the columns:**") {
+        Some(at) => format!("{}{}\n\n{}", &md[..at], simd_note(&simd_levels(root)), &md[at..]),
+        None => md,
+    };
     let path = root.join("report.md");
     crashd_io::write_atomic(&path, md.as_bytes())?;
     Ok(path)
@@ -761,6 +830,37 @@ mod tests {
             counts: None,
             over_seeds: None,
         }
+    }
+
+    #[test]
+    fn the_report_says_which_simd_levels_its_detector_jobs_ran_at() {
+        let tmp = tempfile::tempdir().unwrap();
+        let mark = |job: &str, simd: Option<&str>| {
+            let dir = tmp.path().join(job_dir(job));
+            std::fs::create_dir_all(&dir).unwrap();
+            let mut v = serde_json::json!({ "job": job, "fingerprint": "f", "deps": [] });
+            if let Some(l) = simd {
+                v["simd"] = l.into();
+            }
+            std::fs::write(dir.join("done.json"), v.to_string()).unwrap();
+        };
+        assert_eq!(simd_note(&simd_levels(tmp.path())), "No detector job is done yet.");
+        mark("data-kitti", Some("x86_64 V3"));
+        mark("train-standard-s0", Some("x86_64 V4"));
+        mark("eval-standard-s0", Some("x86_64 V4"));
+        std::fs::create_dir_all(tmp.path().join(job_dir("train-vfield-s0"))).unwrap();
+        let levels = simd_levels(tmp.path());
+        // The data job does not run the detector; a job without a done marker is not counted.
+        assert_eq!(levels.len(), 1, "{levels:?}");
+        let note = simd_note(&levels);
+        assert!(note.starts_with("All 2 detector jobs") && note.contains("`x86_64 V4`"), "{note}");
+        mark("train-vfield-s0", Some("x86_64 V3"));
+        mark("asr-l2-s0", None);
+        let note = simd_note(&simd_levels(tmp.path()));
+        assert!(note.starts_with("**The detector jobs ran at 3 SIMD levels**"), "{note}");
+        assert!(note.contains("`x86_64 V3`: 1 job(s), train-vfield-s0"), "{note}");
+        assert!(note.contains("`x86_64 V4`: 2 job(s), eval-standard-s0, train-standard-s0"), "{note}");
+        assert!(note.contains("`not recorded`: 1 job(s), asr-l2-s0"), "{note}");
     }
 
     #[test]
