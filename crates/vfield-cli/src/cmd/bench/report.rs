@@ -459,15 +459,7 @@ pub fn markdown(plan: &Plan, recs: &[Record], figures: &[(String, PathBuf)]) -> 
         )
     };
     let _ = writeln!(md, "## Table 1 (PointPillars block), ours\n\n{spread_note}.\n");
-    let header = |md: &mut String| {
-        md.push_str("| method |");
-        for c in &COLUMNS {
-            let _ = write!(md, " {} |", c.0);
-        }
-        md.push_str("\n|---|");
-        md.push_str(&"---:|".repeat(COLUMNS.len()));
-        md.push('\n');
-    };
+    let header = |md: &mut String| table_head(md, COLUMNS.iter().map(|c| c.0));
     header(&mut md);
     // The standard row's cells, which every other row is compared with.
     let bases: Vec<_> = COLUMNS.iter().map(|c| summary(&cell(recs, "standard", c))).collect();
@@ -513,13 +505,7 @@ pub fn markdown(plan: &Plan, recs: &[Record], figures: &[(String, PathBuf)]) -> 
              interval excludes 0.\n",
             p.bootstrap
         );
-        md.push_str("| method |");
-        for c in COLUMNS.iter().filter(|c| c.3 != "asr") {
-            let _ = write!(md, " {} |", c.0);
-        }
-        md.push_str("\n|---|");
-        md.push_str(&"---:|".repeat(COLUMNS.len() - 1));
-        md.push('\n');
+        table_head(&mut md, COLUMNS.iter().filter(|c| c.3 != "asr").map(|c| c.0));
         for r in plan.rows.iter().filter(|r| r.id != "standard") {
             let _ = write!(md, "| {} |", r.label);
             for c in COLUMNS.iter().filter(|c| c.3 != "asr") {
@@ -558,13 +544,7 @@ pub fn markdown(plan: &Plan, recs: &[Record], figures: &[(String, PathBuf)]) -> 
             t975(2),
             t975(4)
         );
-        md.push_str("| method |");
-        for c in &diff_cols {
-            let _ = write!(md, " {} |", c.0);
-        }
-        md.push_str("\n|---|");
-        md.push_str(&"---:|".repeat(diff_cols.len()));
-        md.push('\n');
+        table_head(&mut md, diff_cols.iter().map(|c| c.0));
         for (r, cells) in others.iter().zip(&by_seed) {
             let _ = write!(md, "| {} |", r.label);
             for c in cells {
@@ -669,6 +649,19 @@ pub fn markdown(plan: &Plan, recs: &[Record], figures: &[(String, PathBuf)]) -> 
         }
     }
     md
+}
+
+/// A Markdown table's head: a `method` column, then one right-aligned column per label.
+fn table_head<'a>(md: &mut String, labels: impl Iterator<Item = &'a str>) {
+    md.push_str("| method |");
+    let mut n = 0;
+    for l in labels {
+        let _ = write!(md, " {l} |");
+        n += 1;
+    }
+    md.push_str("\n|---|");
+    md.push_str(&"---:|".repeat(n));
+    md.push('\n');
 }
 
 /// "1 seed", "3 seeds".
