@@ -57,6 +57,7 @@ fn smoke_benchmark_resumes_after_kill_9_shards_merge_and_two_runs_share_a_folder
     let clean = tmp.path().join("clean");
     let log = ok(bench(&clean, &[]));
     assert!(log.contains("0 failed"), "{log}");
+    assert!(log.contains("side by side, at SIMD level `"), "the run names its SIMD level: {log}");
     let reference = metrics(&clean);
     let records = reference.as_array().unwrap();
     for (domain, group) in [("kitti", ""), ("waymo", ""), ("crashd", "normal/clean"), ("crashd", "normal/crash")] {

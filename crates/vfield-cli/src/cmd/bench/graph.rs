@@ -182,11 +182,13 @@ pub fn run(root: &Path, jobs: &[Job], mine: &BTreeSet<String>, opts: &RunOptions
         None => println!("{line}"),
     };
     say(format!(
-        "{} jobs here ({} done before), {} to run, {} side by side",
+        "{} jobs here ({} done before), {} to run, {} side by side, at SIMD level `{}` (the report checks that \
+         a table's detector jobs share one)",
         jobs.iter().filter(|j| mine.contains(&j.name)).count(),
         out.reused.len(),
         todo.len(),
-        opts.parallel
+        opts.parallel,
+        vfield_detect::run::device::simd_level()
     ));
     let (tx, rx) = mpsc::channel::<(String, Result<f64, String>)>();
     let mut pending: Vec<&Job> = todo;
