@@ -28,8 +28,8 @@ pub fn available() -> Vec<&'static str> {
 
 /// The instruction set burn-flex's SIMD kernels (macerator) dispatch to on this CPU, with the target
 /// architecture: `x86_64 V4` (AVX-512), `x86_64 V3` (AVX2 and FMA), `x86_64 V2`, `x86_64 Scalar`, or another
-/// architecture's level. The `flex` backend computes other bytes at another level (its reductions run on other
-/// vector widths): the same seed on two CPUs of one level gives the same bytes, on two levels two trainings that
+/// architecture's level. The `flex` backend computes other bytes at another level (its kernels run on other
+/// vector widths, and round differently): the same seed on two CPUs of one level gives the same bytes, on two levels two trainings that
 /// differ like two seeds (docs/ARCHITECTURE.md, "Determinism"). The benchmark records it in every job's done
 /// marker, and its report says when a table mixes levels.
 #[must_use]
