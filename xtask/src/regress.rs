@@ -4,6 +4,8 @@
 //! seed-to-seed standard deviation, measured by `--update` over `--seeds K` runs (seeds 0..K; the expected value
 //! is seed 0's, which a deterministic run reproduces), with a floor for numbers that do not move across seeds.
 //! A missing number or one outside its tolerance fails the task with a table of what moved and by how much.
+//! The expectations also record the SIMD level they were computed at; a run at that level also reports how many
+//! numbers it reproduced bit for bit (information: the tolerances alone decide).
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -93,6 +95,63 @@ fn compare(records: &[Value], got: &BTreeMap<String, BTreeMap<u64, f64>>) -> (us
     (moved, table)
 }
 
+/// The SIMD level the smoke run's detector ran at (its standard training's done marker), when recorded.
+fn simd_level(dir: &Path) -> Option<String> {
+    let text = std::fs::read_to_string(dir.join("jobs/train-standard-s0/done.json")).ok()?;
+    serde_json::from_str::<Value>(&text).ok()?["simd"].as_str().map(str::to_string)
+}
+
+/// The expectations that seed 0 reproduces bit for bit, and the keys of those it does not (with the difference).
+fn identical(records: &[Value], got: &BTreeMap<String, BTreeMap<u64, f64>>) -> (usize, Vec<(String, f64)>) {
+    let mut same = 0;
+    let mut other = Vec::new();
+    for r in records {
+        let key = r["key"].as_str().unwrap_or_default();
+        match (r["expected"].as_f64(), got.get(key).and_then(|v| v.get(&0))) {
+            (Some(e), Some(v)) if e.to_bits() == v.to_bits() => same += 1,
+            (Some(e), Some(v)) => other.push((key.to_string(), v - e)),
+            _ => {}
+        }
+    }
+    (same, other)
+}
+
+/// What the expectations' SIMD level says about this run: at the same level the smoke run is deterministic to
+/// the bit (docs/ARCHITECTURE.md, "Determinism"), so a number that moved within its tolerance still moved; at
+/// another level every number may differ in its last digits. Information beside the check, which the
+/// tolerances decide.
+fn level_note(
+    expected: Option<&str>,
+    here: Option<&str>,
+    records: &[Value],
+    got: &BTreeMap<String, BTreeMap<u64, f64>>,
+) -> String {
+    match (expected, here) {
+        (Some(e), Some(h)) if e == h => {
+            let (same, other) = identical(records, got);
+            let mut s = format!(
+                "ci-regress: at the expectations' SIMD level ({h}): {same} of {} numbers bit for bit",
+                records.len()
+            );
+            if !other.is_empty() {
+                let shown: Vec<String> = other.iter().take(5).map(|(k, d)| format!("{k} ({d:+.3e})")).collect();
+                s.push_str(&format!(
+                    "; {} moved within their tolerances, so the computation changed: {}{}",
+                    other.len(),
+                    shown.join(", "),
+                    if other.len() > 5 { ", ..." } else { "" }
+                ));
+            }
+            s
+        }
+        (Some(e), Some(h)) => format!(
+            "ci-regress: the expectations were written at SIMD level {e}, this run ran at {h}: its bytes differ \
+             by design, and the seeds' tolerances decide"
+        ),
+        _ => "ci-regress: no SIMD level recorded with the expectations or the run; the tolerances decide".into(),
+    }
+}
+
 pub(crate) fn ci_regress(extra: &[String]) -> Result<()> {
     let root = crate::root()?;
     let (update, seeds, bin, out) = options(extra)?;
@@ -135,6 +194,7 @@ pub(crate) fn ci_regress(extra: &[String]) -> Result<()> {
                       over seeds 0..K, with a floor); key = row|domain|group|metric|iou|difficulty. Rewrite with \
                       `cargo xtask ci-regress --update --seeds 3`.",
             "seeds": seeds,
+            "simd": simd_level(&out),
             "records": records,
         });
         if let Some(dir) = expected_path.parent() {
@@ -154,6 +214,7 @@ pub(crate) fn ci_regress(extra: &[String]) -> Result<()> {
     let doc: Value = serde_json::from_str(&text).with_context(|| format!("parsing {}", expected_path.display()))?;
     let records = doc["records"].as_array().context("the expectations have no `records`")?;
     let (moved, table) = compare(records, &got);
+    println!("{}", level_note(doc["simd"].as_str(), simd_level(&out).as_deref(), records, &got));
     let new: Vec<&String> = got.keys().filter(|k| !records.iter().any(|r| r["key"] == k.as_str())).collect();
     if moved > 0 {
         print!("{table}");
@@ -186,6 +247,29 @@ mod tests {
         assert!(key(&r("kitti", "", "aos", "moderate")).is_none());
         assert!((floor("a|kitti||train_loss|0.0|", 3.0) - 3e-4).abs() < 1e-12);
         assert!((floor("a|kitti||3d|0.7|moderate", 3.0) - 0.05).abs() < 1e-12);
+    }
+
+    #[test]
+    fn at_the_expectations_simd_level_a_number_that_moved_at_all_is_named() {
+        let records = vec![json!({"key": "a", "expected": 2.5}), json!({"key": "b", "expected": 1.0})];
+        let got = |b: f64| -> BTreeMap<String, BTreeMap<u64, f64>> {
+            [("a", 2.5), ("b", b)].into_iter().map(|(k, v)| (k.to_string(), BTreeMap::from([(0, v)]))).collect()
+        };
+        assert_eq!(identical(&records, &got(1.0)), (2, vec![]));
+        let note = level_note(Some("x86_64 V4"), Some("x86_64 V4"), &records, &got(1.0 + 1e-12));
+        assert!(note.contains("1 of 2 numbers bit for bit; 1 moved within their tolerances"), "{note}");
+        assert!(note.contains("b (+1.000e-12)"), "{note}");
+        let note = level_note(Some("x86_64 V3"), Some("x86_64 V4"), &records, &got(1.0));
+        assert!(note.contains("written at SIMD level x86_64 V3, this run ran at x86_64 V4"), "{note}");
+        assert!(level_note(None, Some("x86_64 V4"), &records, &got(1.0)).contains("no SIMD level recorded"));
+        // xtask keeps to anyhow and serde_json: a folder of its own under the system's temporary directory.
+        let dir = std::env::temp_dir().join(format!("vfield-xtask-regress-{}", std::process::id()));
+        assert_eq!(simd_level(&dir), None);
+        let job = dir.join("jobs/train-standard-s0");
+        std::fs::create_dir_all(&job).unwrap();
+        std::fs::write(job.join("done.json"), r#"{"job": "train-standard-s0", "simd": "x86_64 V3"}"#).unwrap();
+        assert_eq!(simd_level(&dir).as_deref(), Some("x86_64 V3"));
+        std::fs::remove_dir_all(&dir).unwrap();
     }
 
     #[test]
