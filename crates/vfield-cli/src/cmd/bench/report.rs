@@ -13,6 +13,7 @@ use serde::Serialize;
 use serde_json::Value;
 
 use super::Plan;
+use super::graph::marker;
 use super::plan::{ROWS, Row, TABLE5, job_dir};
 
 /// One number of the report.
@@ -54,8 +55,11 @@ pub struct Record {
 /// The metric of a record that is a difference to the standard row.
 pub const MINUS_STANDARD: &str = "3d_minus_standard";
 
-/// The columns of Table 1: label, domain, group, metric, IoU, difficulty.
-const COLUMNS: [(&str, &str, &str, &str, f64, &str); 9] = [
+/// A column of Table 1: label, domain, group, metric, IoU, difficulty.
+type Column = (&'static str, &'static str, &'static str, &'static str, f64, &'static str);
+
+/// The columns of Table 1.
+const COLUMNS: [Column; 9] = [
     ("easy", "kitti", "", "3d", 0.7, "easy"),
     ("mod.", "kitti", "", "3d", 0.7, "moderate"),
     ("hard", "kitti", "", "3d", 0.7, "hard"),
@@ -121,7 +125,7 @@ fn eval_records(v: &Value, row: &str, seed: u64, domain: &str, group: &str, boot
 /// A job marked done whose outputs do not parse.
 pub fn collect(root: &Path, plan: &Plan) -> Result<Vec<Record>> {
     let mut out = Vec::new();
-    let done = |name: &str| root.join(job_dir(name)).join("done.json").is_file();
+    let done = |name: &str| marker(root, name).is_file();
     for seed in 0..plan.seeds {
         for r in &plan.rows {
             let name = format!("eval-{}-s{seed}", r.id);
@@ -263,7 +267,7 @@ fn mean_std(v: &[f64]) -> (f64, f64) {
 }
 
 /// The values of one cell over seeds, and the intervals when there is one seed.
-fn cell<'a>(recs: &'a [Record], row: &str, col: &(&str, &str, &str, &str, f64, &str)) -> Vec<&'a Record> {
+fn cell<'a>(recs: &'a [Record], row: &str, col: &Column) -> Vec<&'a Record> {
     recs.iter()
         .filter(|r| {
             r.row == row
@@ -277,7 +281,7 @@ fn cell<'a>(recs: &'a [Record], row: &str, col: &(&str, &str, &str, &str, f64, &
 }
 
 /// A row's paired difference to the standard row in a column (its `3d` cell's figure), when computed.
-fn paired<'a>(recs: &'a [Record], row: &str, col: &(&str, &str, &str, &str, f64, &str)) -> Option<&'a Record> {
+fn paired<'a>(recs: &'a [Record], row: &str, col: &Column) -> Option<&'a Record> {
     recs.iter().find(|r| {
         r.row == row
             && r.metric == MINUS_STANDARD
@@ -305,14 +309,12 @@ fn t975(df: usize) -> f64 {
 }
 
 /// A row's AP minus the standard row's of the same seed in a column, at every seed where both are evaluated.
-fn seed_differences(recs: &[Record], row: &str, col: &(&str, &str, &str, &str, f64, &str)) -> Vec<f64> {
+fn seed_differences(recs: &[Record], row: &str, col: &Column) -> Vec<f64> {
     let base = cell(recs, "standard", col);
-    let mut d: Vec<(u64, f64)> = cell(recs, row, col)
+    cell(recs, row, col)
         .iter()
-        .filter_map(|r| base.iter().find(|b| b.seed == r.seed).map(|b| (r.seed, r.ap_r40 - b.ap_r40)))
-        .collect();
-    d.sort_by_key(|x| x.0);
-    d.into_iter().map(|x| x.1).collect()
+        .filter_map(|r| base.iter().find(|b| b.seed == r.seed).map(|b| r.ap_r40 - b.ap_r40))
+        .collect()
 }
 
 /// The cell of the seeds' paired table: the mean difference, its 95 % t interval over the seeds, the seeds at
@@ -372,8 +374,13 @@ fn label_of(id: &str) -> &'static str {
     ROWS.iter().find(|r| r.id == id).map_or("?", |r| r.label)
 }
 
-/// The report's Markdown.
-pub fn markdown(plan: &Plan, recs: &[Record], figures: &[(String, PathBuf)]) -> String {
+/// The report's Markdown; `levels` are the SIMD levels of the run's detector jobs ([`simd_levels`]).
+pub fn markdown(
+    plan: &Plan,
+    recs: &[Record],
+    figures: &[(String, PathBuf)],
+    levels: &BTreeMap<String, Vec<String>>,
+) -> String {
     let mut md = String::new();
     let p = &plan.profile;
     let _ = writeln!(md, "# vfield bench kitti: {} profile\n", p.name);
@@ -402,6 +409,8 @@ pub fn markdown(plan: &Plan, recs: &[Record], figures: &[(String, PathBuf)]) -> 
     );
     let source = |given: &Option<PathBuf>, sim: String| given.as_ref().map_or(sim, |g| format!("`{}`", g.display()));
     let seed = |k: &str| super::plan::SIM_SEEDS.iter().find(|(n, _)| *n == k).map_or(0, |(_, s)| *s);
+    // The SIMD levels go before the sources: a reader must know first whether the rows are comparable.
+    let _ = writeln!(md, "{}\n", simd_note(levels));
     let _ = writeln!(md, "**Sources of the columns:**\n");
     let sets = [
         (
@@ -495,6 +504,9 @@ pub fn markdown(plan: &Plan, recs: &[Record], figures: &[(String, PathBuf)]) -> 
          it misses after the row's attack: the baselines learned on the val split itself (sample-specific, as the \
          paper's `*`), the fields on the train split.\n"
     );
+    // The rows and columns of the two tables of differences to the standard row.
+    let others: Vec<&Row> = plan.rows.iter().filter(|r| r.id != "standard").collect();
+    let diff_cols: Vec<&Column> = COLUMNS.iter().filter(|c| c.3 != "asr").collect();
     if recs.iter().any(|x| x.metric == MINUS_STANDARD) {
         let _ = writeln!(
             md,
@@ -505,33 +517,18 @@ pub fn markdown(plan: &Plan, recs: &[Record], figures: &[(String, PathBuf)]) -> 
              interval excludes 0.\n",
             p.bootstrap
         );
-        table_head(&mut md, COLUMNS.iter().filter(|c| c.3 != "asr").map(|c| c.0));
-        for r in plan.rows.iter().filter(|r| r.id != "standard") {
-            let _ = write!(md, "| {} |", r.label);
-            for c in COLUMNS.iter().filter(|c| c.3 != "asr") {
-                let text = match paired(recs, r.id, c) {
-                    Some(Record { ap_r40, ci: Some([lo, hi]), .. }) => {
-                        let t = format!("{ap_r40:+.2} [{lo:+.1}, {hi:+.1}]");
-                        if *lo > 0.0 || *hi < 0.0 { format!("**{t}**") } else { t }
-                    }
-                    _ => "-".to_string(),
-                };
-                let _ = write!(md, " {text} |");
+        difference_table(&mut md, &others, &diff_cols, |r, c| match paired(recs, r.id, c) {
+            Some(Record { ap_r40, ci: Some([lo, hi]), .. }) => {
+                Some((format!("{ap_r40:+.2} [{lo:+.1}, {hi:+.1}]"), *lo > 0.0 || *hi < 0.0))
             }
-            md.push('\n');
-        }
-        md.push('\n');
+            _ => None,
+        });
     }
     // The same differences paired by seed: the spread the frames' interval leaves out, without Table 1's rule's
     // assumption that the two rows' seeds are unrelated (a field row is learned against its seed's standard
     // detector).
-    let diff_cols: Vec<_> = COLUMNS.iter().filter(|c| c.3 != "asr").collect();
-    let others: Vec<&Row> = plan.rows.iter().filter(|r| r.id != "standard").collect();
-    let by_seed: Vec<Vec<Option<(String, bool)>>> = others
-        .iter()
-        .map(|r| diff_cols.iter().map(|c| over_seeds_cell(&seed_differences(recs, r.id, c))).collect())
-        .collect();
-    if by_seed.iter().flatten().any(Option::is_some) {
+    let by_seed = |r: &Row, c: &Column| over_seeds_cell(&seed_differences(recs, r.id, c));
+    if others.iter().any(|r| diff_cols.iter().any(|c| by_seed(r, c).is_some())) {
         let _ = writeln!(
             md,
             "## Differences to the standard row, paired over seeds\n\nAt each seed, the row's AP minus the standard \
@@ -544,20 +541,7 @@ pub fn markdown(plan: &Plan, recs: &[Record], figures: &[(String, PathBuf)]) -> 
             t975(2),
             t975(4)
         );
-        table_head(&mut md, diff_cols.iter().map(|c| c.0));
-        for (r, cells) in others.iter().zip(&by_seed) {
-            let _ = write!(md, "| {} |", r.label);
-            for c in cells {
-                let text = match c {
-                    Some((t, true)) => format!("**{t}**"),
-                    Some((t, false)) => t.clone(),
-                    None => "-".to_string(),
-                };
-                let _ = write!(md, " {text} |");
-            }
-            md.push('\n');
-        }
-        md.push('\n');
+        difference_table(&mut md, &others, &diff_cols, by_seed);
     }
     let _ = writeln!(md, "## Table 1 (PointPillars block), the paper's: real KITTI, Waymo and CrashD\n");
     header(&mut md);
@@ -651,6 +635,30 @@ pub fn markdown(plan: &Plan, recs: &[Record], figures: &[(String, PathBuf)]) -> 
     md
 }
 
+/// A table of differences to the standard row: one line per row, one cell per column from `cell` (its text and
+/// whether it is called, in bold), `-` where it has none.
+fn difference_table(
+    md: &mut String,
+    rows: &[&Row],
+    cols: &[&Column],
+    cell: impl Fn(&Row, &Column) -> Option<(String, bool)>,
+) {
+    table_head(md, cols.iter().map(|c| c.0));
+    for r in rows {
+        let _ = write!(md, "| {} |", r.label);
+        for c in cols {
+            let text = match cell(r, c) {
+                Some((t, true)) => format!("**{t}**"),
+                Some((t, false)) => t,
+                None => "-".to_string(),
+            };
+            let _ = write!(md, " {text} |");
+        }
+        md.push('\n');
+    }
+    md.push('\n');
+}
+
 /// A Markdown table's head: a `method` column, then one right-aligned column per label.
 fn table_head<'a>(md: &mut String, labels: impl Iterator<Item = &'a str>) {
     md.push_str("| method |");
@@ -703,8 +711,8 @@ fn simd_levels(root: &Path) -> BTreeMap<String, Vec<String>> {
         if !DETECTOR_JOBS.iter().any(|p| name.starts_with(p)) {
             continue;
         }
-        let marker = std::fs::read_to_string(e.path().join("done.json")).ok();
-        if let Some(v) = marker.and_then(|t| serde_json::from_str::<Value>(&t).ok()) {
+        let text = std::fs::read_to_string(marker(root, &name)).ok();
+        if let Some(v) = text.and_then(|t| serde_json::from_str::<Value>(&t).ok()) {
             out.entry(v["simd"].as_str().unwrap_or("not recorded").to_string()).or_default().push(name);
         }
     }
@@ -790,12 +798,7 @@ pub fn write(root: &Path, plan: &Plan) -> Result<PathBuf> {
             &mut figures,
         )?;
     }
-    let md = markdown(plan, &recs, &figures);
-    // The SIMD levels go before the sources: a reader must know first whether the rows are comparable.
-    let md = match md.find("**Sources of the columns:**") {
-        Some(at) => format!("{}{}\n\n{}", &md[..at], simd_note(&simd_levels(root)), &md[at..]),
-        None => md,
-    };
+    let md = markdown(plan, &recs, &figures, &simd_levels(root));
     let path = root.join("report.md");
     crashd_io::write_atomic(&path, md.as_bytes())?;
     Ok(path)
@@ -886,11 +889,11 @@ mod tests {
             other(2, 69.0),
             other(3, 10.0),
         ];
-        let md = markdown(&plan, &recs, &[]);
+        let md = markdown(&plan, &recs, &[], &BTreeMap::new());
         assert!(md.contains("## Differences to the standard row, paired over seeds"), "{md}");
         assert!(md.contains("| - | **+1.00 [+0.8, +1.2] (3/3)** | - |"), "{md}");
         assert_eq!(seed_differences(&recs, "vfield", &COLUMNS[1]).len(), 3);
-        let md = markdown(&plan, &recs[..6], &[]);
+        let md = markdown(&plan, &recs[..6], &[], &BTreeMap::new());
         assert!(md.contains("| 3D-VField | - | 65.00 ± 3.95 | - |"), "Table 1's rule does not call it: {md}");
         assert!(md.contains("| - | **+1.00 [+0.8, +1.2] (3/3)** | - |"), "{md}");
     }
@@ -907,7 +910,7 @@ mod tests {
         // Seed 2 has trained (its loss is a record) but is not evaluated yet.
         let loss = Record { metric: "train_loss".into(), iou: 0.0, difficulty: String::new(), ..moderate(2, 0.7) };
         let two = [moderate(0, 60.0), moderate(1, 62.0), loss];
-        let md = markdown(&plan, &two, &[]);
+        let md = markdown(&plan, &two, &[], &BTreeMap::new());
         assert!(md.contains("2 of the run's 3 seeds evaluated so far** (seeds {0, 1}"), "{md}");
         assert!(md.contains("mean ± std over 2 seeds") && md.contains("61.00 ± 1.41"), "{md}");
         // A row with one seed among rows with three is shown with its interval and never bolded: the rule is
@@ -917,11 +920,11 @@ mod tests {
         plan2.rows.push(row("vfield").unwrap());
         let one = Record { row: "vfield".into(), ci: Some([30.0, 34.0]), ..moderate(0, 32.0) };
         let mixed = [moderate(0, 60.0), moderate(1, 62.0), moderate(2, 61.0), one];
-        let md = markdown(&plan2, &mixed, &[]);
+        let md = markdown(&plan2, &mixed, &[], &BTreeMap::new());
         assert!(md.contains("| 32.00 [30.0, 34.0] |") && !md.contains("**32.00"), "{md}");
         let other = |seed: u64, ap: f64| Record { row: "vfield".into(), ..moderate(seed, ap) };
         let called = [moderate(0, 60.0), moderate(1, 62.0), moderate(2, 61.0), other(0, 32.0), other(1, 33.0)];
-        assert!(markdown(&plan2, &called, &[]).contains("**32.50 ± 0.71**"));
+        assert!(markdown(&plan2, &called, &[], &BTreeMap::new()).contains("**32.50 ± 0.71**"));
         // The paired difference over frames: a dagger in Table 1 and its own table, bold where it excludes 0.
         let diff = |ap: f64, lo: f64, hi: f64| Record {
             row: "vfield".into(),
@@ -933,20 +936,26 @@ mod tests {
         let with = |d: Record| {
             let mut v = called.to_vec();
             v.push(d);
-            markdown(&plan2, &v, &[])
+            markdown(&plan2, &v, &[], &BTreeMap::new())
         };
         let md = with(diff(-28.5, -31.0, -26.0));
         assert!(md.contains("**32.50 ± 0.71** †") && md.contains("| **-28.50 [-31.0, -26.0]** |"), "{md}");
         assert!(md.contains("## Differences to the standard row, paired over frames"), "{md}");
         let md = with(diff(-0.5, -1.5, 0.5));
         assert!(md.contains("**32.50 ± 0.71** |") && md.contains("| -0.50 [-1.5, +0.5] |"), "{md}");
-        assert!(!markdown(&plan2, &called, &[]).contains("paired over frames"), "no paired job, no table");
+        assert!(
+            !markdown(&plan2, &called, &[], &BTreeMap::new()).contains("paired over frames"),
+            "no paired job, no table"
+        );
         let three = [moderate(0, 60.0), moderate(1, 62.0), moderate(2, 61.0)];
-        assert!(!markdown(&plan2, &mixed, &[]).contains("paired over seeds"), "one seed of the row: no table");
-        let md = markdown(&plan, &three, &[]);
+        assert!(
+            !markdown(&plan2, &mixed, &[], &BTreeMap::new()).contains("paired over seeds"),
+            "one seed of the row: no table"
+        );
+        let md = markdown(&plan, &three, &[], &BTreeMap::new());
         assert!(md.contains("3 seeds;") && !md.contains("so far") && md.contains("mean ± std over 3 seeds"), "{md}");
         // One seed of three evaluated: no spread yet, so no "mean ± std over 1 seeds".
-        let md = markdown(&plan, &[moderate(0, 60.0)], &[]);
+        let md = markdown(&plan, &[moderate(0, 60.0)], &[], &BTreeMap::new());
         assert!(md.contains("1 of the run's 3 seeds evaluated so far** (seeds {0}"), "{md}");
         assert!(!md.contains("mean ± std") && md.contains("until a second seed is evaluated"), "{md}");
     }
