@@ -27,7 +27,9 @@ tasks:
   ci-regress
             the smoke benchmark compared with the committed expected metrics (tests/expected/ci_regress.json);
             fails with a table of what moved. --update rewrites the expectations from --seeds K runs (default 3),
-            the tolerance of each number from their spread; --vfield BIN uses that binary instead of building one
+            the tolerance of each number from their spread; --exact fails on any number that is not the
+            expectations' to the bit (for a CI whose machines share the expectations' SIMD level); --vfield BIN
+            uses that binary instead of building one
   demo      the end-to-end run on the embedded default (see README)
   learning-check
             vfield-detect's learning check (about 22 minutes on 2 cores): simulate 600 KITTI-like frames, train

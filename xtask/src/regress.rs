@@ -5,7 +5,9 @@
 //! is seed 0's, which a deterministic run reproduces), with a floor for numbers that do not move across seeds.
 //! A missing number or one outside its tolerance fails the task with a table of what moved and by how much.
 //! The expectations also record the SIMD level they were computed at; a run at that level also reports how many
-//! numbers it reproduced bit for bit (information: the tolerances alone decide).
+//! numbers it reproduced bit for bit (information: the tolerances alone decide). `--exact` makes that the check:
+//! for a CI on machines of one SIMD level, any number that is not the expectations' to the bit fails, and so does
+//! a run at another level or with no recorded level (its bytes may differ by design).
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -54,22 +56,38 @@ fn floor(key: &str, value: f64) -> f64 {
     if key.contains("|train_loss|") { 1e-4 * value.abs().max(1.0) } else { 0.05 }
 }
 
-fn options(extra: &[String]) -> Result<(bool, u64, Option<PathBuf>, Option<PathBuf>)> {
-    let (mut update, mut seeds, mut bin, mut out) = (false, 3u64, None, None);
+/// The task's options.
+#[derive(Debug, Default, PartialEq)]
+struct Options {
+    update: bool,
+    seeds: u64,
+    bin: Option<PathBuf>,
+    out: Option<PathBuf>,
+    exact: bool,
+}
+
+fn options(extra: &[String]) -> Result<Options> {
+    let mut o = Options { seeds: 3, ..Options::default() };
     let mut it = extra.iter();
     while let Some(a) = it.next() {
         match a.as_str() {
-            "--update" => update = true,
-            "--seeds" => seeds = it.next().context("--seeds needs a number")?.parse().context("--seeds")?,
-            "--vfield" => bin = Some(PathBuf::from(it.next().context("--vfield needs a path")?)),
-            "--out" => out = Some(PathBuf::from(it.next().context("--out needs a directory")?)),
-            other => bail!("unknown ci-regress option `{other}` (known: --update, --seeds K, --vfield BIN, --out DIR)"),
+            "--update" => o.update = true,
+            "--exact" => o.exact = true,
+            "--seeds" => o.seeds = it.next().context("--seeds needs a number")?.parse().context("--seeds")?,
+            "--vfield" => o.bin = Some(PathBuf::from(it.next().context("--vfield needs a path")?)),
+            "--out" => o.out = Some(PathBuf::from(it.next().context("--out needs a directory")?)),
+            other => bail!(
+                "unknown ci-regress option `{other}` (known: --update, --seeds K, --exact, --vfield BIN, --out DIR)"
+            ),
         }
     }
-    if seeds < 2 && update {
+    if o.seeds < 2 && o.update {
         bail!("--update needs --seeds K with K >= 2 (the tolerances are the seed-to-seed spread)");
     }
-    Ok((update, seeds, bin, out))
+    if o.exact && o.update {
+        bail!("--exact checks expectations and --update writes them: give one");
+    }
+    Ok(o)
 }
 
 /// The numbers of `records` (the expectations) that `got` misses or moves beyond their tolerance, and their table.
@@ -152,9 +170,52 @@ fn level_note(
     }
 }
 
+/// `--exact`: at the expectations' SIMD level every number must be the expectation's to the bit; at another level,
+/// or where a level is not recorded, the run cannot be held to the bit and fails saying so.
+fn exact_check(
+    expected: Option<&str>,
+    here: Option<&str>,
+    records: &[Value],
+    got: &BTreeMap<String, BTreeMap<u64, f64>>,
+) -> Result<()> {
+    let (Some(e), Some(h)) = (expected, here) else {
+        bail!(
+            "ci-regress --exact: a SIMD level is not recorded (the expectations': {}; this run's: {}), so the \
+             run cannot be held to the expectations' bytes; rewrite them with this binary (`cargo xtask \
+             ci-regress --update --seeds 3`)",
+            expected.unwrap_or("none"),
+            here.unwrap_or("none")
+        );
+    };
+    if e != h {
+        bail!(
+            "ci-regress --exact: the expectations were written at SIMD level {e} and this run ran at {h}, whose \
+             bytes differ by design; run on a machine of level {e}, rewrite the expectations at {h} with \
+             `--update`, or check without --exact (the seeds' tolerances)"
+        );
+    }
+    let (same, other) = identical(records, got);
+    let missing = records.len() - same - other.len();
+    if other.is_empty() && missing == 0 {
+        return Ok(());
+    }
+    let mut table = String::from("| number | difference |\n|---|---:|\n");
+    for (k, d) in &other {
+        table.push_str(&format!("| {k} | {d:+.3e} |\n"));
+    }
+    print!("{table}");
+    bail!(
+        "ci-regress --exact: {} of {} numbers are not the expectations' bytes ({} moved, {missing} missing) at \
+         SIMD level {h}",
+        other.len() + missing,
+        records.len(),
+        other.len()
+    )
+}
+
 pub(crate) fn ci_regress(extra: &[String]) -> Result<()> {
     let root = crate::root()?;
-    let (update, seeds, bin, out) = options(extra)?;
+    let Options { update, seeds, bin, out, exact } = options(extra)?;
     let vf = match bin {
         Some(b) => Vfield::at(&root, b),
         None => Vfield::build(&root)?,
@@ -214,7 +275,11 @@ pub(crate) fn ci_regress(extra: &[String]) -> Result<()> {
     let doc: Value = serde_json::from_str(&text).with_context(|| format!("parsing {}", expected_path.display()))?;
     let records = doc["records"].as_array().context("the expectations have no `records`")?;
     let (moved, table) = compare(records, &got);
-    println!("{}", level_note(doc["simd"].as_str(), simd_level(&out).as_deref(), records, &got));
+    let here = simd_level(&out);
+    println!("{}", level_note(doc["simd"].as_str(), here.as_deref(), records, &got));
+    if exact {
+        exact_check(doc["simd"].as_str(), here.as_deref(), records, &got)?;
+    }
     let new: Vec<&String> = got.keys().filter(|k| !records.iter().any(|r| r["key"] == k.as_str())).collect();
     if moved > 0 {
         print!("{table}");
@@ -270,6 +335,26 @@ mod tests {
         std::fs::write(job.join("done.json"), r#"{"job": "train-standard-s0", "simd": "x86_64 V3"}"#).unwrap();
         assert_eq!(simd_level(&dir).as_deref(), Some("x86_64 V3"));
         std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    #[test]
+    fn exact_fails_on_any_moved_bit_and_on_another_or_unknown_level() {
+        let records = vec![json!({"key": "a", "expected": 2.5}), json!({"key": "b", "expected": 1.0})];
+        let got = |pairs: &[(&str, f64)]| -> BTreeMap<String, BTreeMap<u64, f64>> {
+            pairs.iter().map(|(k, v)| (k.to_string(), BTreeMap::from([(0, *v)]))).collect()
+        };
+        let v4 = Some("x86_64 V4");
+        assert!(exact_check(v4, v4, &records, &got(&[("a", 2.5), ("b", 1.0)])).is_ok());
+        let e = exact_check(v4, v4, &records, &got(&[("a", 2.5), ("b", 1.0 + 1e-15)])).unwrap_err().to_string();
+        assert!(e.contains("1 of 2 numbers are not the expectations' bytes (1 moved, 0 missing)"), "{e}");
+        let e = exact_check(v4, v4, &records, &got(&[("a", 2.5)])).unwrap_err().to_string();
+        assert!(e.contains("(0 moved, 1 missing)"), "{e}");
+        let e = exact_check(Some("x86_64 V3"), v4, &records, &got(&[("a", 2.5), ("b", 1.0)])).unwrap_err().to_string();
+        assert!(e.contains("written at SIMD level x86_64 V3 and this run ran at x86_64 V4"), "{e}");
+        assert!(exact_check(None, v4, &records, &got(&[("a", 2.5), ("b", 1.0)])).is_err());
+        let o = options(&["--exact".to_string()]).unwrap();
+        assert_eq!(o, Options { seeds: 3, exact: true, ..Options::default() });
+        assert!(options(&["--exact".to_string(), "--update".to_string()]).is_err());
     }
 
     #[test]
