@@ -1,8 +1,8 @@
-"""Summarise scripts/tuning/slide.sh: per seed, the Table 1 columns (Car 3D AP R40: KITTI-like moderate at IoU 0.7,
+"""Summarise scripts/tuning/variant.sh: per seed, the Table 1 columns (Car 3D AP R40: KITTI-like moderate at IoU 0.7,
 Waymo-like at 0.5 through the transfer transform, CrashD-like normal / rare clean / crash at 0.7, visible) of the
-standard, the 3D-VField and the one-sided row on the tuning sets, with the bootstrap 95 % intervals, and each row
+standard, the 3D-VField and the variant row on the tuning sets, with the bootstrap 95 % intervals, and each row
 minus the standard one; then the mean over the seeds. Standard library only.
-Usage: python3 scripts/tuning/slide.py OUT SLIDE "SEED ..."
+Usage: python3 scripts/tuning/variant.py OUT NAME "SEED ..."
 """
 import json
 import os
@@ -38,8 +38,8 @@ def ap(eval_dir, column):
 
 
 def main():
-    out, slide, seeds = sys.argv[1], sys.argv[2], sys.argv[3].split()
-    rows = ["standard", "vfield", slide]
+    out, name, seeds = sys.argv[1], sys.argv[2], sys.argv[3].split()
+    rows = ["standard", "vfield", name]
     table = {}
     for s in seeds:
         for r in rows:

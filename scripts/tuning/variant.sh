@@ -1,15 +1,20 @@
 #!/bin/bash
-# One-sided fields (docs/METHOD.md, "One-sided slides"): is the field rows' range bias on damaged cars (docs/RESULTS.md,
-# "Where the damage's cost goes") made by fields that slide cars' points towards the sensor? For one seed of a
-# bench run BENCH, learns a bank with the bench's fields recipe plus `[field] slide = SLIDE` (`away`: dents only)
-# against that seed's standard detector, trains the bench's 3D-VField recipe with it, and evaluates it beside the
-# run's standard and 3D-VField detectors of the same seed on tuning sets that no table reports: KITTI-like seed
-# 1007 (200 frames), CrashD-like seed 21 (600 scenes), Waymo-like seed 1013 (200 frames). Then the box errors with
-# their oracles (scripts/bench_box_errors.sh) on the KITTI-like and the normal CrashD-like cars.
-# Usage: scripts/tuning/slide.sh BENCH SEED OUT [SLIDE]   (VFIELD: the binary to use; rerun to continue)
+# A variant of the learned fields, measured on tuning sets: for one seed of a bench run BENCH, learns a bank with the
+# bench's fields recipe plus FIELD (TOML lines for the learn config's `[field]` table, e.g. `slide = "away"` or
+# `eps = 0.6`) against that seed's standard detector, trains the bench's 3D-VField recipe with it (the bank carries
+# its field parameters), and evaluates it as row NAME beside the run's standard and 3D-VField detectors of the same
+# seed on tuning sets that no table reports: KITTI-like seed 1007 (200 frames), CrashD-like seed 21 (600 scenes),
+# Waymo-like seed 1013 (200 frames). Then the box errors with their oracles (scripts/bench_box_errors.sh) on the
+# KITTI-like and the normal CrashD-like cars, and the APs (scripts/tuning/variant.py).
+# With BANK set to a bank file, nothing is learned and FIELD must be empty: the row trains with that bank (e.g. another
+# seed's, to tell what a bank does from what its training seed does).
+# Usage: scripts/tuning/variant.sh BENCH SEED OUT NAME FIELD   (VFIELD: the binary to use; rerun to continue)
+# e.g.   scripts/tuning/variant.sh /work/bk/big5 0 /work/eps eps60 'eps = 0.6'
+#        BANK=/work/bk/big5/jobs/bank-s0/bank.safetensors scripts/tuning/variant.sh /work/bk/big5 2 /work/eps bank0 ''
 set -euo pipefail
 V=$(realpath "${VFIELD:-target/release/vfield}")
-B=$(realpath "$1"); S=$2; mkdir -p "$3"; O=$(realpath "$3"); SLIDE=${4:-away}
+B=$(realpath "$1"); S=$2; mkdir -p "$3"; O=$(realpath "$3"); NAME=$4; FIELD=$5
+case $NAME in standard | vfield | *[!a-z0-9-]*) echo "NAME: letters, digits and -, not standard or vfield" >&2; exit 2 ;; esac
 HERE=$(cd "$(dirname "$0")" && pwd)
 J=$O/jobs; mkdir -p "$J"
 cd "$B"   # the bench's configs name their files relative to the run folder
@@ -26,26 +31,31 @@ fi
 mkdir -p "$J/data-crashd"; ln -sfn "$O/sets/crashd" "$J/data-crashd/ds"
 [ -f "$O/sets/waymo/vfield-manifest.json" ] || "$V" sim waymo --frames 200 --seed 1013 --out "$O/sets/waymo" --quiet
 
-# The one-sided bank: the bench's fields recipe (all six variants in one process, not six shards).
-BANK=$O/bank-$SLIDE-s$S.safetensors
-if [ ! -f "$BANK" ]; then
-  { sed "s/^name = .*/name = \"tuning-$SLIDE-s$S\"/" "$B/jobs/fields-s$S-0of6/learn.toml"; printf '[field]\nslide = "%s"\n' "$SLIDE"; } \
-    > "$O/learn-$SLIDE-s$S.toml"
-  "$V" learn --run "$B/jobs/train-standard-s$S/run" --data "$B/jobs/data-kitti/ds" --out "$BANK" \
-    --config "$O/learn-$SLIDE-s$S.toml" --device flex --quiet > "$O/learn-$SLIDE-s$S.log" 2>&1
+# The bank: the bench's fields recipe plus FIELD (all six variants in one process, not six shards).
+if [ -n "${BANK:-}" ]; then
+  [ -z "$FIELD" ] || { echo "FIELD must be empty with BANK (the bank carries its field parameters)" >&2; exit 2; }
+  BANK=$(realpath "$BANK")
+else
+  BANK=$O/bank-$NAME-s$S.safetensors
+  if [ ! -f "$BANK" ]; then
+    { sed "s/^name = .*/name = \"tuning-$NAME-s$S\"/" "$B/jobs/fields-s$S-0of6/learn.toml"; printf '[field]\n%s\n' "$FIELD"; } \
+      > "$O/learn-$NAME-s$S.toml"
+    "$V" learn --run "$B/jobs/train-standard-s$S/run" --data "$B/jobs/data-kitti/ds" --out "$BANK" \
+      --config "$O/learn-$NAME-s$S.toml" --device flex --quiet > "$O/learn-$NAME-s$S.log" 2>&1
+  fi
 fi
 
-# The detector: the bench's 3D-VField recipe with the one-sided bank.
-T=$O/train-$SLIDE-s$S
+# The detector: the bench's 3D-VField recipe with that bank.
+T=$O/train-$NAME-s$S
 mkdir -p "$T"
-sed -e "s/^name = .*/name = \"tuning-$SLIDE-s$S\"/" -e "s#^bank = .*#bank = \"$BANK\"#" \
+sed -e "s/^name = .*/name = \"tuning-$NAME-s$S\"/" -e "s#^bank = .*#bank = \"$BANK\"#" \
   "$B/jobs/train-vfield-s$S/config.toml" > "$T/config.toml"
 grep -q "^bank = \"$BANK\"" "$T/config.toml" || { echo "no bank line in the 3D-VField config" >&2; exit 1; }
 [ -f "$T/run/done" ] || { "$V" train --config "$T/config.toml" --data "$B/jobs/data-kitti/ds" --out "$T/run" \
   --resume --quiet --device flex > "$T/log.txt" 2>&1 && touch "$T/run/done"; }
 
 # Predictions and APs of the three detectors on the tuning sets (the bench's eval commands).
-for row in standard vfield "$SLIDE"; do
+for row in standard vfield "$NAME"; do
   case $row in standard | vfield) R=$B/jobs/train-$row-s$S/run ;; *) R=$T/run ;; esac
   E=$J/eval-$row-s$S; mkdir -p "$E"
   [ -f "$E/done" ] && continue
@@ -62,5 +72,5 @@ for row in standard vfield "$SLIDE"; do
   touch "$E/done"
 done
 
-VFIELD=$V "$HERE/../bench_box_errors.sh" "$O" "$O/box_errors-s$S" "standard vfield $SLIDE" "$S"
-python3 "$HERE/slide.py" "$O" "$SLIDE" "$S"
+VFIELD=$V "$HERE/../bench_box_errors.sh" "$O" "$O/box_errors-s$S" "standard vfield $NAME" "$S"
+python3 "$HERE/variant.py" "$O" "$NAME" "$S"
