@@ -8,6 +8,8 @@
 # KITTI-like and the normal CrashD-like cars, and the APs (scripts/tuning/variant.py).
 # With BANK set to a bank file, nothing is learned and FIELD must be empty: the row trains with that bank (e.g. another
 # seed's, to tell what a bank does from what its training seed does).
+# NAME names the variant: its bank, detector and evaluation are kept under OUT and reused by a rerun, so another
+# FIELD or BANK needs another NAME.
 # Usage: scripts/tuning/variant.sh BENCH SEED OUT NAME FIELD   (VFIELD: the binary to use; rerun to continue)
 # e.g.   scripts/tuning/variant.sh /work/bk/big5 0 /work/eps eps60 'eps = 0.6'
 #        BANK=/work/bk/big5/jobs/bank-s0/bank.safetensors scripts/tuning/variant.sh /work/bk/big5 2 /work/eps bank0 ''

@@ -203,6 +203,12 @@ fn exact_check(
     for (k, d) in &other {
         table.push_str(&format!("| {k} | {d:+.3e} |\n"));
     }
+    for r in records {
+        let key = r["key"].as_str().unwrap_or_default();
+        if !other.iter().any(|(k, _)| k == key) && got.get(key).and_then(|v| v.get(&0)).is_none() {
+            table.push_str(&format!("| {key} | MISSING |\n"));
+        }
+    }
     print!("{table}");
     bail!(
         "ci-regress --exact: {} of {} numbers are not the expectations' bytes ({} moved, {missing} missing) at \
