@@ -119,19 +119,23 @@ fn simd_level(dir: &Path) -> Option<String> {
     serde_json::from_str::<Value>(&text).ok()?["simd"].as_str().map(str::to_string)
 }
 
-/// The expectations that seed 0 reproduces bit for bit, and the keys of those it does not (with the difference).
-fn identical(records: &[Value], got: &BTreeMap<String, BTreeMap<u64, f64>>) -> (usize, Vec<(String, f64)>) {
+/// The expectations that seed 0 reproduces bit for bit, the keys of those it does not (with the difference),
+/// and the keys of those it has no number for (or that have no expected number).
+type Identical = (usize, Vec<(String, f64)>, Vec<String>);
+
+fn identical(records: &[Value], got: &BTreeMap<String, BTreeMap<u64, f64>>) -> Identical {
     let mut same = 0;
     let mut other = Vec::new();
+    let mut missing = Vec::new();
     for r in records {
         let key = r["key"].as_str().unwrap_or_default();
         match (r["expected"].as_f64(), got.get(key).and_then(|v| v.get(&0))) {
             (Some(e), Some(v)) if e.to_bits() == v.to_bits() => same += 1,
             (Some(e), Some(v)) => other.push((key.to_string(), v - e)),
-            _ => {}
+            _ => missing.push(key.to_string()),
         }
     }
-    (same, other)
+    (same, other, missing)
 }
 
 /// What the expectations' SIMD level says about this run: at the same level the smoke run is deterministic to
@@ -146,7 +150,7 @@ fn level_note(
 ) -> String {
     match (expected, here) {
         (Some(e), Some(h)) if e == h => {
-            let (same, other) = identical(records, got);
+            let (same, other, _) = identical(records, got);
             let mut s = format!(
                 "ci-regress: at the expectations' SIMD level ({h}): {same} of {} numbers bit for bit",
                 records.len()
@@ -194,28 +198,25 @@ fn exact_check(
              `--update`, or check without --exact (the seeds' tolerances)"
         );
     }
-    let (same, other) = identical(records, got);
-    let missing = records.len() - same - other.len();
-    if other.is_empty() && missing == 0 {
+    let (_, other, missing) = identical(records, got);
+    if other.is_empty() && missing.is_empty() {
         return Ok(());
     }
     let mut table = String::from("| number | difference |\n|---|---:|\n");
     for (k, d) in &other {
         table.push_str(&format!("| {k} | {d:+.3e} |\n"));
     }
-    for r in records {
-        let key = r["key"].as_str().unwrap_or_default();
-        if !other.iter().any(|(k, _)| k == key) && got.get(key).and_then(|v| v.get(&0)).is_none() {
-            table.push_str(&format!("| {key} | MISSING |\n"));
-        }
+    for k in &missing {
+        table.push_str(&format!("| {k} | MISSING |\n"));
     }
     print!("{table}");
     bail!(
-        "ci-regress --exact: {} of {} numbers are not the expectations' bytes ({} moved, {missing} missing) at \
+        "ci-regress --exact: {} of {} numbers are not the expectations' bytes ({} moved, {} missing) at \
          SIMD level {h}",
-        other.len() + missing,
+        other.len() + missing.len(),
         records.len(),
-        other.len()
+        other.len(),
+        missing.len()
     )
 }
 
@@ -326,7 +327,7 @@ mod tests {
         let got = |b: f64| -> BTreeMap<String, BTreeMap<u64, f64>> {
             [("a", 2.5), ("b", b)].into_iter().map(|(k, v)| (k.to_string(), BTreeMap::from([(0, v)]))).collect()
         };
-        assert_eq!(identical(&records, &got(1.0)), (2, vec![]));
+        assert_eq!(identical(&records, &got(1.0)), (2, vec![], vec![]));
         let note = level_note(Some("x86_64 V4"), Some("x86_64 V4"), &records, &got(1.0 + 1e-12));
         assert!(note.contains("1 of 2 numbers bit for bit; 1 moved within their tolerances"), "{note}");
         assert!(note.contains("b (+1.000e-12)"), "{note}");
