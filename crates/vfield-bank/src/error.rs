@@ -232,6 +232,38 @@ pub enum MergeProblem {
         /// The variant.
         variant: usize,
     },
+    /// Fewer than two banks to pool.
+    #[error("{banks} banks: pooling takes two or more")]
+    PoolOfOne {
+        /// How many were given.
+        banks: usize,
+    },
+    /// A bank to pool applies its fields otherwise than the first (or was learned on another number of frames).
+    #[error("its `{key}` differs from {}'s", first.display())]
+    PoolDiffers {
+        /// The first metadata key that differs.
+        key: &'static str,
+        /// The first bank.
+        first: PathBuf,
+    },
+    /// A bank to pool without a stats entry per variant.
+    #[error(
+        "{variants} variants but {stats} stats: a bank without per-variant stats (hand-made?) cannot say its detectors"
+    )]
+    NoStats {
+        /// Its variants.
+        variants: usize,
+        /// Its stats.
+        stats: usize,
+    },
+    /// A variant whose detector and seed are already in the pool (a bank given twice).
+    #[error("variant {variant} (seed {seed}) is already pooled, from the same detector")]
+    PooledTwice {
+        /// Its index in its bank.
+        variant: usize,
+        /// Its seed.
+        seed: u64,
+    },
 }
 
 #[cfg(test)]

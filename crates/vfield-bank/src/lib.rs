@@ -11,6 +11,7 @@
 //! | [`format`] | the safetensors layout, the deterministic writer and the checked reader |
 //! | [`bank`] | [`FieldBank`]: fields by `(group, variant)`, the group of an object, deforming objects and scenes |
 //! | [`shard`] | [`Shard`]: a share of the fields learned by one job, and [`merge`]: shards into a bank |
+//! | [`pool`](mod@pool) | [`pool()`]: the variants of banks learned against several detectors, as one bank |
 //! | [`error`] | [`BankError`], naming the file and what is wrong |
 //!
 //! ```
@@ -39,9 +40,11 @@ pub mod bank;
 pub mod error;
 pub mod format;
 pub mod meta;
+pub mod pool;
 pub mod shard;
 
 pub use bank::{Applied, FieldBank, ObjectPolicy, ScenePolicy};
 pub use error::{BankError, MergeProblem, TensorProblem, VectorProblem};
-pub use meta::{BankMeta, DetectorInfo, FORMAT_VERSION, MetaError, MetaProblem, VariantStats};
+pub use meta::{BankMeta, DetectorInfo, FORMAT_VERSION, MetaError, MetaProblem, POOLED, VariantStats};
+pub use pool::pool;
 pub use shard::{BadShard, Shard, ShardSpec, merge};

@@ -9,8 +9,13 @@ use vfield_geom::{Aggregation, Bins, FieldParams, GroupBy, Slide};
 /// The newest version of the file layout this crate writes and reads (it reads every version from 1). A bank is
 /// written with the oldest version that can say what it holds: 1 for the paper's two-sided fields, 2 for a
 /// one-sided [`Slide`] (the `slide` key), so that a reader that only knows version 1 refuses such a bank rather
-/// than applying its fields both ways.
-pub const FORMAT_VERSION: u32 = 2;
+/// than applying its fields both ways, and 3 for a pooled bank (variants learned against several detectors, the
+/// `variant_detector_*` keys; [`crate::pool`]), so that an older reader refuses it rather than reporting one
+/// detector for all its fields.
+pub const FORMAT_VERSION: u32 = 3;
+
+/// The bank-level `detector_config` of a pooled bank (its variants name their own detectors).
+pub const POOLED: &str = "pooled";
 
 /// The detector the fields were learned against.
 #[derive(Debug, Clone, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
@@ -32,6 +37,10 @@ pub struct VariantStats {
     pub final_l_adv: f64,
     /// The attack success rate on the validation split at the end, percent (`None`: not measured).
     pub final_asr: Option<f64>,
+    /// The detector this variant was learned against, in a pooled bank ([`crate::pool`]); `None` in a bank
+    /// learned against one detector, whose [`BankMeta::detector`] says it.
+    #[serde(default)]
+    pub detector: Option<DetectorInfo>,
 }
 
 /// What a bank holds besides its vectors.
@@ -60,10 +69,28 @@ pub struct BankMeta {
 }
 
 impl BankMeta {
-    /// The oldest [`FORMAT_VERSION`] that holds this bank: 1, or 2 for a one-sided [`Slide`].
+    /// The oldest [`FORMAT_VERSION`] that holds this bank: 1, 2 for a one-sided [`Slide`], 3 for a pooled bank.
     #[must_use]
     pub fn format_version(&self) -> u32 {
-        if self.params.slide == Slide::Both { 1 } else { 2 }
+        if self.is_pooled() {
+            3
+        } else if self.params.slide == Slide::Both {
+            1
+        } else {
+            2
+        }
+    }
+
+    /// Whether the variants name their own detectors (a pooled bank).
+    #[must_use]
+    pub fn is_pooled(&self) -> bool {
+        self.stats.iter().any(|s| s.detector.is_some())
+    }
+
+    /// The detector variant `n` was learned against: its own in a pooled bank, else the bank's.
+    #[must_use]
+    pub fn detector_of(&self, n: usize) -> &DetectorInfo {
+        self.stats.get(n).and_then(|s| s.detector.as_ref()).unwrap_or(&self.detector)
     }
 
     /// Metadata of a bank of `bins.len() x variants` fields with defaults for the rest.
@@ -145,6 +172,15 @@ impl BankMeta {
         put("epochs", json(serde_json::json!(self.stats.iter().map(|s| s.epochs).collect::<Vec<_>>())));
         put("final_l_adv", json(serde_json::json!(self.stats.iter().map(|s| s.final_l_adv).collect::<Vec<_>>())));
         put("final_asr", json(serde_json::json!(self.stats.iter().map(|s| s.final_asr).collect::<Vec<_>>())));
+        if self.is_pooled() {
+            let of = |n: usize| self.detector_of(n);
+            let n = self.stats.len();
+            put("variant_detector_config", json(serde_json::json!((0..n).map(|i| &of(i).config).collect::<Vec<_>>())));
+            put(
+                "variant_detector_sha256",
+                json(serde_json::json!((0..n).map(|i| &of(i).weights_sha256).collect::<Vec<_>>())),
+            );
+        }
         put("learn_config", self.learn_config.clone());
         put("root_order", "(ix * ny + iy) * nz + iz, x along the heading, cell centres of B_o".into());
         m
@@ -231,12 +267,35 @@ impl BankMeta {
         if [epochs.len(), l_adv.len(), asr.len()].iter().any(|&n| n != seeds.len()) {
             return Err(MetaError::new("seeds", P::StatsLength));
         }
+        // A pooled bank's detectors, one per variant (version 3 only, both lists or neither).
+        let strings = |k: &str| -> Result<Option<Vec<String>>, MetaError> {
+            match m.get(k) {
+                None => Ok(None),
+                Some(_) if version < 3 => Err(MetaError::new(k, P::PooledBeforeVersion3 { version })),
+                Some(v) => serde_json::from_str(v).map(Some).map_err(|e| MetaError::new(k, e.into())),
+            }
+        };
+        let detectors = match (strings("variant_detector_config")?, strings("variant_detector_sha256")?) {
+            (None, None) => None,
+            (Some(c), Some(h)) if c.len() == seeds.len() && h.len() == seeds.len() => Some(
+                c.into_iter()
+                    .zip(h)
+                    .map(|(config, weights_sha256)| DetectorInfo { config, weights_sha256 })
+                    .collect::<Vec<_>>(),
+            ),
+            (Some(_), Some(_)) => return Err(MetaError::new("variant_detector_config", P::StatsLength)),
+            (c, _) => {
+                let k = if c.is_none() { "variant_detector_config" } else { "variant_detector_sha256" };
+                return Err(MetaError::new(k, P::Missing));
+            }
+        };
         let stats = (0..seeds.len())
             .map(|i| VariantStats {
                 seed: seeds[i],
                 epochs: epochs[i] as usize,
                 final_l_adv: l_adv[i],
                 final_asr: asr[i],
+                detector: detectors.as_ref().map(|d| d[i].clone()),
             })
             .collect();
         Ok(Self {
@@ -376,8 +435,14 @@ pub enum MetaProblem {
         source: std::num::ParseIntError,
     },
     /// The per-variant lists differ in length.
-    #[error("seeds, epochs, final_l_adv and final_asr differ in length")]
+    #[error("seeds, epochs, final_l_adv, final_asr and (pooled) variant_detector_* differ in length")]
     StatsLength,
+    /// A pooled bank's per-variant detectors in a file of a version before 3.
+    #[error("version {version} has no per-variant detectors (pooled banks are version 3)")]
+    PooledBeforeVersion3 {
+        /// The file's version.
+        version: usize,
+    },
     /// The bin edges are not G + 1 ascending numbers.
     #[error("{edges} edges, expected G + 1 ascending ones")]
     BinEdges {
@@ -428,10 +493,12 @@ mod tests {
                 epochs: 4,
                 final_l_adv: 0.1 + i as f64 / 3.0,
                 final_asr: (i > 0).then_some(61.0 / 3.0),
+                detector: None,
             })
             .collect();
         let strings: std::collections::HashMap<String, String> = m.to_strings().into_iter().collect();
         assert_eq!(BankMeta::from_strings(&strings).unwrap(), m);
+        assert!(!strings.contains_key("variant_detector_config") && strings["format_version"] == "1");
         assert_eq!(number_list("[1, null, -2.5e-3]").unwrap(), vec![Some(1.0), None, Some(-0.0025)]);
         assert!(number_list("1, 2").is_err());
         let mut bad = strings.clone();

@@ -213,8 +213,9 @@ mod tests {
 
     fn bank() -> FieldBank {
         let mut meta = BankMeta::new(FieldParams::default(), Bins::relative_rotation(3), 5, "Car");
-        meta.stats =
-            (0..5).map(|v| VariantStats { seed: 10 + v, epochs: 2, final_l_adv: 0.5, final_asr: None }).collect();
+        meta.stats = (0..5)
+            .map(|v| VariantStats { seed: 10 + v, epochs: 2, final_l_adv: 0.5, final_asr: None, detector: None })
+            .collect();
         let lattice = Lattice::new(&meta.params).unwrap();
         let fields = (0..15).map(|i| VectorField::random_uniform(&lattice, 0.3, i)).collect();
         FieldBank::new(meta, fields).unwrap()

@@ -86,6 +86,39 @@ fn learn_inspect_shard_merge_attack() {
     assert!(!bad.status.success());
     assert!(String::from_utf8_lossy(&bad.stderr).contains("variant 1 is in no shard"));
 
+    // Pooling: the same bank twice is refused; a bank of other seeds pools with it into one of 2 + 2 variants,
+    // format version 3, whose inspection names the detector of each run of variants.
+    let pooled = st.dir.join("pooled.safetensors");
+    let twice = Command::new(env!("CARGO_BIN_EXE_vfield"))
+        .args(["bank", "pool", "--out", s(&pooled), s(&bank), s(&merged)])
+        .output()
+        .unwrap();
+    assert!(!twice.status.success() && !pooled.exists());
+    assert!(String::from_utf8_lossy(&twice.stderr).contains("is already pooled, from the same detector"));
+    let other_cfg = st.dir.join("learn-other.toml");
+    std::fs::write(&other_cfg, std::fs::read_to_string(&st.learn_cfg).unwrap() + "seed = 9\n").unwrap();
+    let other = st.dir.join("other.safetensors");
+    vfield(
+        &["learn", "--run", s(&st.run), "--data", s(&st.data), "--out", s(&other)]
+            .into_iter()
+            .chain(["--config", s(&other_cfg), "--quiet"])
+            .collect::<Vec<_>>(),
+    );
+    let out = vfield(&["bank", "pool", "--out", s(&pooled), s(&bank), s(&other)]);
+    assert!(out.contains("pooled 2 banks into a bank of 4 x 4 fields"), "{out}");
+    let inspect = vfield(&["bank", "inspect", s(&pooled)]);
+    assert!(inspect.contains("fields  f32 [4, 4, 1656, 3]") && inspect.contains("format_version   3"), "{inspect}");
+    assert!(
+        inspect.contains("detector_config  pooled") && inspect.contains("    variants 0..4  tiny  sha256 "),
+        "{inspect}"
+    );
+    let json: serde_json::Value = serde_json::from_str(&vfield(&["bank", "inspect", "--json", s(&pooled)])).unwrap();
+    let seeds =
+        |j: &serde_json::Value| -> Vec<u64> { serde_json::from_str(j["metadata"]["seeds"].as_str().unwrap()).unwrap() };
+    let parts: serde_json::Value = serde_json::from_str(&vfield(&["bank", "inspect", "--json", s(&other)])).unwrap();
+    let first: serde_json::Value = serde_json::from_str(&vfield(&["bank", "inspect", "--json", s(&bank)])).unwrap();
+    assert_eq!(seeds(&json), [seeds(&first), seeds(&parts)].concat());
+
     // The attack writes one result file per frame of the split and says which object got which field.
     let attacked = st.dir.join("attacked");
     let out =

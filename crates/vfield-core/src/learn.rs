@@ -522,6 +522,7 @@ impl<'a, D: Detector> Setup<'a, D> {
             epochs: c.epochs_done,
             final_l_adv: last.map_or(0.0, |r| r.l_adv),
             final_asr: c.history.iter().rev().find_map(|r| r.final_asr),
+            detector: None,
         };
         Ok(VariantResult { variant: n, fields, history: c.history, stats })
     }

@@ -272,6 +272,20 @@ impl PyFieldBank {
         Ok(Self { bank, path: None })
     }
 
+    /// One bank of the variants of `banks` (learned against several detectors, e.g. one per training seed), in
+    /// the order given: what `vfield bank pool` writes (format version 3, each variant naming its detector in
+    /// `metadata["variant_detector_config"]`). The banks must apply their fields alike and carry per-variant stats.
+    #[staticmethod]
+    fn pool(py: Python<'_>, banks: Vec<PyRef<'_, PyFieldBank>>) -> PyResult<Self> {
+        let named: Vec<(PathBuf, vfield_bank::FieldBank)> = banks
+            .iter()
+            .enumerate()
+            .map(|(i, b)| (b.path.clone().unwrap_or_else(|| PathBuf::from(format!("<bank {i}>"))), b.bank.clone()))
+            .collect();
+        let bank = py.detach(|| vfield_bank::pool(&named)).map_err(|e| bank_err(&e))?;
+        Ok(Self { bank, path: None })
+    }
+
     /// Writes the bank atomically (the same bytes `vfield learn` writes).
     fn save(&self, py: Python<'_>, path: PathBuf) -> PyResult<()> {
         py.detach(|| self.bank.save(&path)).map_err(|e| bank_err(&e))

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import multiprocessing
 import pickle
 import threading
@@ -97,6 +98,44 @@ def test_a_one_sided_bank_moves_points_one_way_and_says_so(scene, slide):
     assert (np.abs(along_b) > 1e-3).sum() > (np.abs(along) > 1e-3).sum() > 0
     with pytest.raises(ValueError, match="sideways"):
         vfield.FieldBank.random(1, 1, slide="sideways")
+
+
+def _learned_like(tmp_path, name, seed0, detector, eps="0.3"):
+    """A random bank with the per-variant stats and the detector that `vfield learn` writes, as a file."""
+    safetensors_numpy = pytest.importorskip("safetensors.numpy")
+    bank = vfield.FieldBank.random(3, 2, seed=seed0)
+    meta = dict(bank.metadata)
+    meta.update(eps=eps, detector_config=detector, detector_sha256=detector + "-sha", frames="300",
+                seeds=f"[{seed0},{seed0 + 1}]", epochs="[5,5]", final_l_adv="[0.5,0.25]", final_asr="[12.5,null]")
+    path = tmp_path / f"{name}.safetensors"
+    safetensors_numpy.save_file({"fields": bank.fields, "roots": bank.roots}, str(path), metadata=meta)
+    return vfield.FieldBank.load(path)
+
+
+def test_pooled_banks_keep_each_variant_and_its_detector(scene, tmp_path):
+    a, b = _learned_like(tmp_path, "a", 10, "det-a"), _learned_like(tmp_path, "b", 20, "det-b")
+    p = vfield.FieldBank.pool([a, b])
+    assert (p.groups, p.variants) == (3, 4)
+    np.testing.assert_array_equal(p.fields, np.concatenate([a.fields, b.fields], axis=1))
+    m = p.metadata
+    assert m["format_version"] == "3" and m["detector_config"] == "pooled"
+    assert json.loads(m["variant_detector_config"]) == ["det-a", "det-a", "det-b", "det-b"]
+    assert json.loads(m["seeds"]) == [10, 11, 20, 21] and json.loads(m["final_asr"]) == [12.5, None, 12.5, None]
+    assert "a.safetensors (learned against det-a)" in m["learn_config"]
+    assert vfield.FieldBank.from_bytes(p.to_bytes()).to_bytes() == p.to_bytes()
+    # Variant 2 + n of the pool is variant n of b: the same points move the same way.
+    points, boxes = scene
+    g = b.group_of(boxes[0])
+    np.testing.assert_array_equal(p.deform_object(points, boxes[0], g, 3), b.deform_object(points, boxes[0], g, 1))
+    # What does not pool is refused, naming the bank.
+    with pytest.raises(vfield.VfieldError, match="two or more"):
+        vfield.FieldBank.pool([a])
+    with pytest.raises(vfield.VfieldError, match="already pooled"):
+        vfield.FieldBank.pool([a, a])
+    with pytest.raises(vfield.VfieldError, match=r"<bank 1>: .*per-variant stats"):
+        vfield.FieldBank.pool([a, vfield.FieldBank.random(3, 2)])
+    with pytest.raises(vfield.VfieldError, match="`eps` differs"):
+        vfield.FieldBank.pool([a, _learned_like(tmp_path, "wide", 30, "det-c", eps="0.6")])
 
 
 def test_the_same_seed_gives_the_same_bytes(scene):

@@ -1,5 +1,6 @@
 //! `vfield bank inspect BANK` (shapes, metadata, per-group magnitudes and the share of vectors at the eps bound)
-//! and `vfield bank merge --out BANK SHARD...` (joins the shards of a sharded `vfield learn`).
+//! `vfield bank merge --out BANK SHARD...` (joins the shards of a sharded `vfield learn`) and
+//! `vfield bank pool --out BANK BANK...` (the variants of banks learned against several detectors, as one bank).
 
 use std::path::PathBuf;
 
@@ -32,6 +33,16 @@ pub enum Command {
         /// The shard files.
         #[arg(required = true)]
         shards: Vec<PathBuf>,
+    },
+    /// Pool the variants of banks learned against several detectors (e.g. each seed's standard detector) into one
+    /// bank, in the order given; they must apply their fields alike (docs/BANK.md, "Pooled banks").
+    Pool {
+        /// The bank to write.
+        #[arg(long)]
+        out: PathBuf,
+        /// The banks, two or more.
+        #[arg(required = true, num_args = 2..)]
+        banks: Vec<PathBuf>,
     },
 }
 
@@ -77,6 +88,20 @@ pub fn group_stats(bank: &FieldBank) -> Vec<GroupStats> {
         .collect()
 }
 
+/// A pooled bank's variants as runs of one detector: `(first, past the last, detector)`.
+#[must_use]
+pub fn detector_runs(meta: &vfield_bank::BankMeta) -> Vec<(usize, usize, vfield_bank::DetectorInfo)> {
+    let mut runs: Vec<(usize, usize, vfield_bank::DetectorInfo)> = Vec::new();
+    for n in 0..meta.variants {
+        let d = meta.detector_of(n);
+        match runs.last_mut() {
+            Some((_, to, last)) if last == d => *to = n + 1,
+            _ => runs.push((n, n + 1, d.clone())),
+        }
+    }
+    runs
+}
+
 pub fn run(a: &Args) -> Result<()> {
     match &a.command {
         Command::Inspect { bank, json } => {
@@ -102,8 +127,14 @@ pub fn run(a: &Args) -> Result<()> {
             );
             println!("  roots   f32 [{}, 3]  lattice {:?}", b.lattice().len(), b.lattice().dims());
             for (k, v) in &meta {
-                if k != "learn_config" {
+                if !matches!(k.as_str(), "learn_config" | "variant_detector_config" | "variant_detector_sha256") {
                     println!("  {k:<16} {v}");
+                }
+            }
+            if b.meta().is_pooled() {
+                println!("  pooled from");
+                for (from, to, d) in detector_runs(b.meta()) {
+                    println!("    variants {from}..{to}  {}  sha256 {}", d.config, d.weights_sha256);
                 }
             }
             println!("  group  mean |v|_2   max |v|_inf   at eps bound");
@@ -127,6 +158,22 @@ pub fn run(a: &Args) -> Result<()> {
             bank.save(out)?;
             println!(
                 "merged {} shards into a bank of {} x {} fields: {}",
+                loaded.len(),
+                bank.groups(),
+                bank.variants(),
+                out.display()
+            );
+            Ok(())
+        }
+        Command::Pool { out, banks } => {
+            let loaded: Vec<(PathBuf, FieldBank)> = banks
+                .iter()
+                .map(|p| Ok((p.clone(), FieldBank::load(p).with_context(|| format!("reading bank {}", p.display()))?)))
+                .collect::<Result<_>>()?;
+            let bank = vfield_bank::pool(&loaded)?;
+            bank.save(out).with_context(|| format!("writing {}", out.display()))?;
+            println!(
+                "pooled {} banks into a bank of {} x {} fields: {}",
                 loaded.len(),
                 bank.groups(),
                 bank.variants(),
