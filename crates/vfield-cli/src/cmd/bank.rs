@@ -2,7 +2,7 @@
 //! `vfield bank merge --out BANK SHARD...` (joins the shards of a sharded `vfield learn`) and
 //! `vfield bank pool --out BANK BANK...` (the variants of banks learned against several detectors, as one bank).
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result};
 use vfield_bank::{FieldBank, Shard};
@@ -102,6 +102,22 @@ pub fn detector_runs(meta: &vfield_bank::BankMeta) -> Vec<(usize, usize, vfield_
     runs
 }
 
+/// Each file read by `load`, beside its path (an error names the file as a `what`).
+fn load_each<T>(
+    paths: &[PathBuf],
+    what: &str,
+    load: impl Fn(&Path) -> Result<T, vfield_bank::BankError>,
+) -> Result<Vec<(PathBuf, T)>> {
+    paths.iter().map(|p| Ok((p.clone(), load(p).with_context(|| format!("reading {what} {}", p.display()))?))).collect()
+}
+
+/// Writes the bank that `count` files (`what`) were joined into, and says so.
+fn write_joined(verb: &str, count: usize, what: &str, bank: &FieldBank, out: &Path) -> Result<()> {
+    bank.save(out).with_context(|| format!("writing {}", out.display()))?;
+    println!("{verb} {count} {what} into a bank of {} x {} fields: {}", bank.groups(), bank.variants(), out.display());
+    Ok(())
+}
+
 pub fn run(a: &Args) -> Result<()> {
     match &a.command {
         Command::Inspect { bank, json } => {
@@ -150,36 +166,12 @@ pub fn run(a: &Args) -> Result<()> {
             Ok(())
         }
         Command::Merge { out, shards } => {
-            let loaded: Vec<(PathBuf, Shard)> = shards
-                .iter()
-                .map(|p| Ok((p.clone(), Shard::load(p).with_context(|| format!("reading shard {}", p.display()))?)))
-                .collect::<Result<_>>()?;
-            let bank = vfield_bank::merge(&loaded)?;
-            bank.save(out)?;
-            println!(
-                "merged {} shards into a bank of {} x {} fields: {}",
-                loaded.len(),
-                bank.groups(),
-                bank.variants(),
-                out.display()
-            );
-            Ok(())
+            let loaded = load_each(shards, "shard", Shard::load)?;
+            write_joined("merged", loaded.len(), "shards", &vfield_bank::merge(&loaded)?, out)
         }
         Command::Pool { out, banks } => {
-            let loaded: Vec<(PathBuf, FieldBank)> = banks
-                .iter()
-                .map(|p| Ok((p.clone(), FieldBank::load(p).with_context(|| format!("reading bank {}", p.display()))?)))
-                .collect::<Result<_>>()?;
-            let bank = vfield_bank::pool(&loaded)?;
-            bank.save(out).with_context(|| format!("writing {}", out.display()))?;
-            println!(
-                "pooled {} banks into a bank of {} x {} fields: {}",
-                loaded.len(),
-                bank.groups(),
-                bank.variants(),
-                out.display()
-            );
-            Ok(())
+            let loaded = load_each(banks, "bank", FieldBank::load)?;
+            write_joined("pooled", loaded.len(), "banks", &vfield_bank::pool(&loaded)?, out)
         }
     }
 }
