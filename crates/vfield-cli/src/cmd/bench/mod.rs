@@ -312,10 +312,11 @@ fn kitti(a: &KittiArgs) -> Result<()> {
     Ok(())
 }
 
-/// Row ids in Table 1's order (`plan::ROWS`), each once, whatever order `--rows` named them in: the report and
-/// `bench.json` list rows in that order. Unknown ids come first, for `Plan::resolve` to refuse.
+/// Row ids in Table 1's order (`plan::ROWS`, then `plan::EXTRA_ROWS`), each once, whatever order `--rows` named
+/// them in: the report and `bench.json` list rows in that order. Unknown ids come first, for `Plan::resolve` to
+/// refuse.
 fn canonical_rows(mut ids: Vec<String>) -> Vec<String> {
-    ids.sort_by_key(|id| ROWS.iter().position(|r| r.id == id.as_str()));
+    ids.sort_by_key(|id| plan::known_rows().position(|r| r.id == id.as_str()));
     ids.dedup();
     ids
 }
@@ -326,8 +327,9 @@ mod row_order_tests {
 
     #[test]
     fn rows_take_table_ones_order_and_appear_once() {
-        let given = ["l2", "standard", "removal", "no-augm", "l2", "vfield-sn"].map(String::from).to_vec();
-        assert_eq!(canonical_rows(given), ["no-augm", "standard", "l2", "removal", "vfield-sn"]);
+        let given =
+            ["l2", "vfield-pool", "standard", "removal", "no-augm", "l2", "vfield-sn"].map(String::from).to_vec();
+        assert_eq!(canonical_rows(given), ["no-augm", "standard", "l2", "removal", "vfield-sn", "vfield-pool"]);
         let unknown = ["vfield", "nonsense"].map(String::from).to_vec();
         assert_eq!(canonical_rows(unknown), ["nonsense", "vfield"]);
     }

@@ -184,13 +184,29 @@ pub const ROWS: [Row; 11] = [
     },
 ];
 
+/// Rows the paper does not have and the default table leaves out, run only when `--rows` names them, after the
+/// table's rows.
+pub const EXTRA_ROWS: [Row; 1] = [
+    // The 3D-VField recipe with one bank for every seed: the variants of all the run's seeds' banks, pooled
+    // (`vfield bank pool`), so that no training rests on the fields of one seed's detector.
+    Row { id: POOL_ROW, label: "3D-VField, pooled bank (every seed's)", paper: [None; 9] },
+];
+
+/// The pooled-bank row's id.
+pub const POOL_ROW: &str = "vfield-pool";
+
+/// Every row the benchmark knows: the table's, then the extra ones.
+pub fn known_rows() -> impl Iterator<Item = &'static Row> {
+    ROWS.iter().chain(EXTRA_ROWS.iter())
+}
+
 /// The row of an id.
 ///
 /// # Errors
 /// An unknown id, listing the known ones.
 pub fn row(id: &str) -> Result<Row> {
-    ROWS.iter().copied().find(|r| r.id == id).with_context(|| {
-        format!("unknown row `{id}` (known: {})", ROWS.iter().map(|r| r.id).collect::<Vec<_>>().join(", "))
+    known_rows().copied().find(|r| r.id == id).with_context(|| {
+        format!("unknown row `{id}` (known: {})", known_rows().map(|r| r.id).collect::<Vec<_>>().join(", "))
     })
 }
 
@@ -293,6 +309,11 @@ fn bank_path(seed: u64) -> PathBuf {
     job_dir(&format!("bank-s{seed}")).join("bank.safetensors")
 }
 
+/// The pooled-bank row's bank (one job for every seed) and its job.
+fn pool_bank() -> (String, PathBuf) {
+    ("bank-pool".to_string(), job_dir("bank-pool").join("bank.safetensors"))
+}
+
 fn table5_bank(variant: &str, seed: u64) -> (String, PathBuf) {
     if variant == "full" {
         return (format!("bank-s{seed}"), bank_path(seed));
@@ -350,6 +371,22 @@ pub fn jobs(p: &Profile, src: &Sources, rows: &[Row], seeds: u64) -> Result<Vec<
     let base = Config::builtin(&p.network).with_context(|| format!("the built-in `{}` profile", p.network))?;
     let train_cost = (p.kitti_frames * p.epochs) as f64 * 0.05;
     let needs_bank = rows.iter().any(|r| r.id.starts_with("vfield"));
+    let pooled = rows.iter().any(|r| r.id == POOL_ROW);
+    if pooled {
+        // One bank of every seed's variants; the graph orders it after the last seed's bank.
+        if seeds < 2 {
+            bail!("the `{POOL_ROW}` row pools the banks of every seed: it needs --seeds 2 or more");
+        }
+        let (name, path) = pool_bank();
+        let mut pool = args(&["bank", "pool", "--out", &s(&path)]);
+        pool.extend((0..seeds).map(|k| s(&bank_path(k))));
+        jobs.push(Job {
+            name,
+            deps: (0..seeds).map(|k| table5_bank("full", k).0).collect(),
+            steps: vec![Step::Vfield { args: pool, capture: None }],
+            cost: 0.5,
+        });
+    }
     for seed in 0..seeds {
         // The standard row's detector: the one every field and every attack is learned against.
         let mut row_ids: Vec<&str> = rows.iter().map(|r| r.id).collect();
@@ -449,8 +486,12 @@ pub fn jobs(p: &Profile, src: &Sources, rows: &[Row], seeds: u64) -> Result<Vec<
                 "no-augm" => aug.retain(|a| matches!(a, AugmentStep::RangeFilter | AugmentStep::PointShuffle)),
                 "no-obj-sampl" => aug.retain(|a| !matches!(a, AugmentStep::GtSampling { .. })),
                 "standard" => {}
-                "vfield" | "vfield-sn" | "no-learn" => {
-                    let (job, bank) = if *id == "no-learn" { table5_bank("no-learn", seed) } else { full.clone() };
+                "vfield" | "vfield-sn" | "no-learn" | POOL_ROW => {
+                    let (job, bank) = match *id {
+                        "no-learn" => table5_bank("no-learn", seed),
+                        POOL_ROW => pool_bank(),
+                        _ => full.clone(),
+                    };
                     // A bank path relative to the run folder, where the training process runs.
                     aug.insert(0, AugmentStep::Vfield { bank, fraction: None });
                     deps.push(job);
@@ -602,6 +643,12 @@ pub fn jobs(p: &Profile, src: &Sources, rows: &[Row], seeds: u64) -> Result<Vec<
                 ));
             }
         }
+        if pooled {
+            // The pooled bank's ASR against this seed's standard detector (a sixth of its variants were learned
+            // against it at 6 variants a seed; the rest transfer from the other seeds' detectors).
+            let (job, bank) = pool_bank();
+            attacks.push(("field-pool".into(), vec!["--bank".to_string(), s(&bank)], vec![standard_job.clone(), job]));
+        }
         for (what, extra, deps) in attacks {
             let name = format!("asr-{what}-s{seed}");
             let out = job_dir(&name).join("attack");
@@ -710,6 +757,50 @@ mod tests {
         let p = Profile::named("smoke").unwrap();
         let rows: Vec<Row> = rows.iter().map(|r| row(r).unwrap()).collect();
         jobs(&p, src, &rows, seeds).unwrap().into_iter().map(|j| j.name).collect()
+    }
+
+    #[test]
+    fn the_pooled_row_trains_every_seed_with_one_bank_of_every_seeds_variants() {
+        let p = Profile::named("smoke").unwrap();
+        let rows = [row("standard").unwrap(), row(POOL_ROW).unwrap()];
+        let js = jobs(&p, &Sources::default(), &rows, 3).unwrap();
+        let job = |name: &str| js.iter().position(|j| j.name == name).unwrap_or_else(|| panic!("no job {name}"));
+        let pool = &js[job("bank-pool")];
+        assert_eq!(pool.deps, ["bank-s0", "bank-s1", "bank-s2"]);
+        let Step::Vfield { args, .. } = &pool.steps[0] else { panic!("{:?}", pool.steps[0]) };
+        let banks: Vec<String> = (0..3).map(|k| s(&bank_path(k))).collect();
+        assert_eq!(args[..4], ["bank", "pool", "--out", &s(&pool_bank().1)]);
+        assert_eq!(args[4..], banks[..]);
+        for seed in 0..3 {
+            // Each training after the pool (planned after the last seed's bank), with the pooled bank.
+            let t = job(&format!("train-{POOL_ROW}-s{seed}"));
+            assert!(js[t].deps.contains(&"bank-pool".to_string()) && t > job("bank-pool") && t > job("bank-s2"));
+            let Step::DetectorConfig { config, .. } = &js[t].steps[0] else { panic!("{:?}", js[t].steps[0]) };
+            let banks: Vec<&PathBuf> = config
+                .augment
+                .iter()
+                .filter_map(|a| match a {
+                    AugmentStep::Vfield { bank, .. } => Some(bank),
+                    _ => None,
+                })
+                .collect();
+            assert_eq!(banks, [&pool_bank().1]);
+            // Its ASR against each seed's standard detector, and its evaluation and pairing like any row's.
+            let a = job(&format!("asr-field-pool-s{seed}"));
+            assert!(
+                js[a].deps.contains(&format!("train-standard-s{seed}")) && js[a].deps.contains(&"bank-pool".into())
+            );
+            job(&format!("eval-{POOL_ROW}-s{seed}"));
+        }
+        job(&format!("paired-{POOL_ROW}"));
+        // Without the row, no pool; with one seed, nothing to pool.
+        let plain = jobs(&p, &Sources::default(), &[row("vfield").unwrap()], 3).unwrap();
+        assert!(!plain.iter().any(|j| j.name.contains("pool")));
+        let e = jobs(&p, &Sources::default(), &rows, 1).unwrap_err().to_string();
+        assert!(e.contains("needs --seeds 2 or more"), "{e}");
+        // The default table leaves it out, and `--rows` finds it.
+        assert!(!ROWS.iter().any(|r| r.id == POOL_ROW));
+        assert_eq!(row(POOL_ROW).unwrap().label, "3D-VField, pooled bank (every seed's)");
     }
 
     #[test]

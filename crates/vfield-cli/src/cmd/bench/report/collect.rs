@@ -10,7 +10,7 @@ use serde_json::Value;
 
 use super::super::Plan;
 use super::super::graph::marker;
-use super::super::plan::{BASELINES, TABLE5, job_dir, run_dir};
+use super::super::plan::{BASELINES, POOL_ROW, TABLE5, job_dir, run_dir};
 use super::{MINUS_STANDARD, Record};
 
 fn read_json(path: &Path) -> Result<Value> {
@@ -154,6 +154,7 @@ pub fn collect(root: &Path, plan: &Plan) -> Result<Vec<Record>> {
                 id if BASELINES.contains(&id) => asr(id, format!("asr-{id}-s{seed}"))?,
                 "vfield" => asr("vfield", format!("asr-field-full-s{seed}"))?,
                 "no-learn" => asr("no-learn", format!("asr-field-no-learn-s{seed}"))?,
+                POOL_ROW => asr(r.id, format!("asr-field-pool-s{seed}"))?,
                 _ => {}
             }
         }

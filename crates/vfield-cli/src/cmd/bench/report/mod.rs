@@ -13,7 +13,7 @@ use anyhow::{Context, Result};
 use serde::Serialize;
 
 use super::Plan;
-use super::plan::{ROWS, Row, TABLE5, job_dir};
+use super::plan::{Row, TABLE5, job_dir};
 
 mod collect;
 pub use collect::collect;
@@ -187,7 +187,7 @@ struct Summary {
 }
 
 fn label_of(id: &str) -> &'static str {
-    ROWS.iter().find(|r| r.id == id).map_or("?", |r| r.label)
+    super::plan::known_rows().find(|r| r.id == id).map_or("?", |r| r.label)
 }
 
 /// The report's Markdown; `levels` are the SIMD levels of the run's detector jobs ([`simd_levels`]).
