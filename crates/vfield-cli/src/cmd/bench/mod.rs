@@ -50,8 +50,9 @@ pub struct KittiArgs {
     /// Repeat every row with seeds 0..K (mean and std in the report).
     #[arg(long, default_value_t = 1)]
     pub seeds: u64,
-    /// Rows, comma-separated (default: all): no-augm, no-obj-sampl, standard, l2, chamfer, generation, removal,
-    /// vfield, sn, vfield-sn, no-learn.
+    /// Rows, comma-separated (default: the table's): no-augm, no-obj-sampl, standard, l2, chamfer, generation,
+    /// removal, vfield, sn, vfield-sn, no-learn; and, only when named, vfield-pool (3D-VField with one bank pooled
+    /// from every seed's; --seeds 2 or more).
     #[arg(long, value_delimiter = ',')]
     pub rows: Option<Vec<String>>,
     /// Independent jobs run side by side.
