@@ -51,7 +51,7 @@ pub fn pool(banks: &[(PathBuf, FieldBank)]) -> Result<FieldBank, BankError> {
             "# variants {from}..{}: {} (learned against {})\n{}",
             stats.len(),
             path.display(),
-            short(m, from, &stats),
+            detector_names(&stats, from),
             m.learn_config.trim_end()
         ));
     }
@@ -70,13 +70,13 @@ pub fn pool(banks: &[(PathBuf, FieldBank)]) -> Result<FieldBank, BankError> {
     FieldBank::new(meta, fields)
 }
 
-/// The detectors of a source's variants, for its comment line: one name, or the names of a pooled source.
-fn short(m: &BankMeta, from: usize, stats: &[VariantStats]) -> String {
+/// The detectors of the variants pooled so far from `from` on, each named once in order (one for a bank learned
+/// against one detector; several for a pooled one), for the bank's comment line.
+fn detector_names(stats: &[VariantStats], from: usize) -> String {
     let mut names: Vec<&str> = Vec::new();
-    for s in &stats[from..] {
-        let c = s.detector.as_ref().map_or(m.detector.config.as_str(), |d| d.config.as_str());
-        if !names.contains(&c) {
-            names.push(c);
+    for d in stats[from..].iter().filter_map(|s| s.detector.as_ref()) {
+        if !names.contains(&d.config.as_str()) {
+            names.push(&d.config);
         }
     }
     names.join(", ")
