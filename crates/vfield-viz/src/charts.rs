@@ -131,7 +131,14 @@ pub fn bar_figure(
         let root = BitMapBackend::with_buffer(&mut img.rgb, (width, height)).into_drawing_area();
         let e = draw_err(FIG);
         root.fill(&WHITE).map_err(&e)?;
-        let legend_w = 210;
+        // The legend is as wide as its longest label (at most half the figure), so that no label is cut off.
+        let font = ("sans-serif", 12).into_font();
+        let mut text_w = 0;
+        for name in series {
+            let (w, _) = font.box_size(name).map_err(|err| VizError::Draw { figure: FIG, message: err.to_string() })?;
+            text_w = text_w.max(w);
+        }
+        let legend_w = (text_w + 40).clamp(150, width / 2);
         let (plot, legend) = root.split_horizontally(width.saturating_sub(legend_w));
         let names = groups.to_vec();
         let mut chart = ChartBuilder::on(&plot)
@@ -179,7 +186,7 @@ pub fn bar_figure(
                 }
             }
         }
-        let font = ("sans-serif", 12).into_font().color(&BLACK);
+        let font = font.color(&BLACK);
         for (s, name) in series.iter().enumerate() {
             let y = 40 + 20 * s as i32;
             legend.draw(&Rectangle::new([(8, y), (22, y + 12)], colour(s).filled())).map_err(&e)?;
@@ -225,5 +232,25 @@ mod tests {
             bar_figure("AP", "y", &groups, &series, &[vec![b(1.0)]], 100, 100),
             Err(VizError::Input { .. })
         ));
+    }
+
+    #[test]
+    fn a_long_legend_label_is_not_cut_off_at_the_edge() {
+        let groups = vec!["KITTI".to_string()];
+        let long = "3D-VField, pooled bank (every seed's), a label longer than 210 pixels".to_string();
+        let b = Some(Bar { value: 50.0, error: None });
+        let ink_at_right_edge = |series: Vec<String>| {
+            let (w, h) = (1280u32, 360u32);
+            let bars = vec![vec![b]; series.len()];
+            let img = bar_figure("AP", "AP R40", &groups, &series, &bars, w, h).unwrap();
+            let (w, h) = (w as usize, h as usize);
+            (0..h)
+                .flat_map(|y| (w - 6..w).map(move |x| 3 * (y * w + x)))
+                .filter(|&i| img.rgb[i..i + 3] != [255; 3])
+                .count()
+        };
+        // A short label ends far from the edge; the long one reaches it unless the legend grows to fit it.
+        assert_eq!(ink_at_right_edge(vec!["standard".into()]), 0);
+        assert_eq!(ink_at_right_edge(vec!["standard".into(), long]), 0);
     }
 }
