@@ -14,8 +14,10 @@ mod paired;
 pub mod plan;
 pub mod report;
 mod reuse;
+pub mod rows;
 
-use plan::{Profile, ROWS, Row, Sources};
+use plan::{Profile, Sources};
+use rows::{ROWS, Row};
 
 /// Arguments of `vfield bench`.
 #[derive(Debug, clap::Args)]
@@ -124,7 +126,7 @@ pub struct Plan {
 
 impl Plan {
     fn resolve(mut self) -> Result<Self> {
-        self.rows = self.row_ids.iter().map(|r| plan::row(r)).collect::<Result<_>>()?;
+        self.rows = self.row_ids.iter().map(|r| rows::row(r)).collect::<Result<_>>()?;
         Ok(self)
     }
 
@@ -313,11 +315,11 @@ fn kitti(a: &KittiArgs) -> Result<()> {
     Ok(())
 }
 
-/// Row ids in Table 1's order (`plan::ROWS`, then `plan::EXTRA_ROWS`), each once, whatever order `--rows` named
+/// Row ids in Table 1's order (`rows::ROWS`, then `rows::EXTRA_ROWS`), each once, whatever order `--rows` named
 /// them in: the report and `bench.json` list rows in that order. Unknown ids come first, for `Plan::resolve` to
 /// refuse.
 fn canonical_rows(mut ids: Vec<String>) -> Vec<String> {
-    ids.sort_by_key(|id| plan::known_rows().position(|r| r.id == id.as_str()));
+    ids.sort_by_key(|id| rows::known_rows().position(|r| r.id == id.as_str()));
     ids.dedup();
     ids
 }
@@ -391,7 +393,7 @@ mod size_tests {
         // and the SN rows (statistics of each target set) change; every training, field, bank and attack of
         // the other rows keeps its fingerprint, so `--reuse` takes them from a finished run.
         let crashd_only = profile_of(&args(&["--crashd-scenes", "2400"])).unwrap();
-        let rows: Vec<plan::Row> = plan::ROWS.to_vec();
+        let rows: Vec<super::Row> = super::ROWS.to_vec();
         let fp =
             |p: &plan::Profile| graph::fingerprints(&plan::jobs(p, &Sources::default(), &rows, 2).unwrap()).unwrap();
         let (a, b) = (fp(&base), fp(&crashd_only));

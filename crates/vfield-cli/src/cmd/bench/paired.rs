@@ -3,7 +3,8 @@
 //! spread leaves out. They read the predictions the evaluation jobs kept.
 
 use super::data::Data;
-use super::plan::{Job, Profile, Row, Step, args, job_dir, s};
+use super::plan::{Job, Profile, Step, args, job_dir, s};
+use super::rows::Row;
 
 /// One job per row but the standard one, after every seed's evaluation of both; none without the standard row.
 pub(super) fn paired_jobs(p: &Profile, data: &Data, rows: &[Row], seeds: u64) -> Vec<Job> {

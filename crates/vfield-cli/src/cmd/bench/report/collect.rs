@@ -10,7 +10,8 @@ use serde_json::Value;
 
 use super::super::Plan;
 use super::super::graph::marker;
-use super::super::plan::{BASELINES, POOL_ROW, TABLE5, job_dir, run_dir};
+use super::super::plan::{job_dir, run_dir};
+use super::super::rows::{BASELINES, POOL_ROW, TABLE5};
 use super::{MINUS_STANDARD, Record};
 
 fn read_json(path: &Path) -> Result<Value> {

@@ -13,7 +13,8 @@ use anyhow::{Context, Result};
 use serde::Serialize;
 
 use super::Plan;
-use super::plan::{Row, TABLE5, job_dir};
+use super::plan::job_dir;
+use super::rows::{Row, TABLE5};
 
 mod collect;
 pub use collect::collect;
@@ -187,7 +188,7 @@ struct Summary {
 }
 
 fn label_of(id: &str) -> &'static str {
-    super::plan::known_rows().find(|r| r.id == id).map_or("?", |r| r.label)
+    super::rows::known_rows().find(|r| r.id == id).map_or("?", |r| r.label)
 }
 
 /// The report's Markdown; `levels` are the SIMD levels of the run's detector jobs ([`simd_levels`]).
@@ -598,7 +599,8 @@ pub fn write(root: &Path, plan: &Plan) -> Result<PathBuf> {
 
 #[cfg(test)]
 mod tests {
-    use super::super::plan::{Profile, Sources, row};
+    use super::super::plan::{Profile, Sources};
+    use super::super::rows::row;
     use super::*;
 
     fn moderate(seed: u64, ap: f64) -> Record {
